@@ -1,0 +1,3 @@
+"""One module per user action; thin: validate, call addon/core, report."""
+
+CLASSES = ()

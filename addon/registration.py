@@ -1,0 +1,31 @@
+"""One place registers everything: the CLASSES tuples of addon, operators and ui, the properties on Blender data,
+the Add-menu entry and the `blender -c mimetic` command. Imports nothing heavy (no numba, cv2, trimesh, pxr)."""
+
+import bpy
+
+from .. import addon, operators, ui
+
+CLASSES = addon.CLASSES + operators.CLASSES + ui.CLASSES
+
+_register_classes, _unregister_classes = bpy.utils.register_classes_factory(CLASSES)
+_cli_handle = None
+
+
+def register():
+    global _cli_handle
+    _register_classes()
+    addon.register_properties()
+    ui.register_menus()
+    if hasattr(bpy.utils, "register_cli_command"):
+        from . import cli
+        _cli_handle = bpy.utils.register_cli_command("mimetic", cli.blender_command)
+
+
+def unregister():
+    global _cli_handle
+    if _cli_handle is not None:
+        bpy.utils.unregister_cli_command(_cli_handle)
+        _cli_handle = None
+    ui.unregister_menus()
+    addon.unregister_properties()
+    _unregister_classes()
