@@ -58,11 +58,11 @@ def cranium_field(p):
     # Facial skeleton: maxilla body, cheekbones, zygomatic arches, alveolar arch that holds the upper teeth.
     d = smin(d, ellipsoid(p, np.array([0.0, -0.058, -0.006]), np.array([0.036, 0.034, 0.032])), 0.012)
     arch = dental_arch(13, z_front=ref.OCCLUSAL_Z_FRONT + 0.015, z_back=ref.OCCLUSAL_Z_BACK + 0.014)
-    arch[:, 1] += 0.004
+    arch[:, 1] += 0.011  # the bone over the incisor roots sits behind the crowns
     d = smin(d, polyline_tube(p, arch, np.full(len(arch), 0.0068)), 0.008)
     for s in (1, -1):
-        d = smin(d, ellipsoid(p, np.array([s * 0.046, -0.066, 0.006]), np.array([0.012, 0.017, 0.012]),
-                              rotation_xyz(rz=-s * 0.5)), 0.014)
+        d = smin(d, ellipsoid(p, np.array([s * 0.046, -0.064, 0.006]), np.array([0.010, 0.015, 0.010]),
+                              rotation_xyz(rz=-s * 0.5)), 0.016)
         d = smin(d, round_cone(p, np.array([s * 0.056, -0.056, 0.004]), np.array([s * 0.063, -0.014, 0.001]),
                                0.0048, 0.0040), 0.006)
         d = smin(d, ellipsoid(p, np.array([s * 0.053, 0.010, -0.018]), np.array([0.009, 0.011, 0.016])), 0.008)
@@ -72,7 +72,7 @@ def cranium_field(p):
     # Nasal aperture (piriform) below the nasal bones.
     d = smax(d, -ellipsoid(p, np.array([0.0, -0.097, -0.004]), np.array([0.0105, 0.016, 0.0165])), 0.003)
     # Nasal bones from nasion to rhinion.
-    d = smin(d, round_cone(p, np.array([0.0, -0.083, 0.028]), np.array([0.0, -0.093, 0.011]), 0.0050, 0.0032),
+    d = smin(d, round_cone(p, np.array([0.0, -0.084, 0.030]), np.array([0.0, -0.0985, 0.012]), 0.0055, 0.0042),
              0.004)
     # Temporal fossae: shallow hollows above the arches.
     for s in (1, -1):
@@ -157,10 +157,11 @@ def _bone_landmarks():
     prof2 = _front_profile(cranium_field, 0.0, zs2)
     nasal = (zs2 > 0.0) & (zs2 < 0.02)
     # Rhinion: the lowest point of the nasal bones — the last profile point before the piriform aperture opens.
-    on_bone = nasal & (prof2[:, 1] < -0.088)
+    on_bone = nasal & (prof2[:, 1] < -0.093)
     lm["rhinion"] = prof2[on_bone][np.argmin(prof2[on_bone, 2])]
-    maxilla = (zs2 > -0.032) & (zs2 < -0.012)
-    lm["subspinale"] = prof2[maxilla][np.argmax(prof2[maxilla, 1])]
+    # The mid-philtrum point of the needle studies: the maxilla's front at the height midway between the floor of
+    # the nasal aperture and the alveolar crest (prosthion).
+    lm["philtrum_bone"] = _front_profile(cranium_field, 0.0, np.array([-0.030]))[0]
     zs3 = np.linspace(-0.10, -0.055, 181)
     prof3 = _front_profile(mandible_field, 0.0, zs3)
     chin = (zs3 > -0.095) & (zs3 < -0.070)
@@ -174,7 +175,7 @@ def _bone_landmarks():
     tube = mandible_tube()
     for side, s, eye in (("L", 1, ref.EYE_CENTER_L), ("R", -1, ref.EYE_CENTER_R)):
         above = _front_profile(cranium_field, eye[0], np.array([eye[2] + 0.021]))[0]
-        below = _front_profile(cranium_field, eye[0], np.array([eye[2] - 0.023]))[0]
+        below = _front_profile(cranium_field, eye[0], np.array([eye[2] - 0.027]))[0]
         lm[f"supraorbital_{side}"], lm[f"infraorbital_{side}"] = above, below
         ys = np.linspace(-0.045, -0.010, 71)
         arch = extreme_points(cranium_field, np.stack([np.zeros_like(ys), ys, np.full_like(ys, 0.002)], axis=1),
@@ -203,7 +204,8 @@ class ReferenceSkull:
 def _cranium_sizing(p):
     # Finer triangles over the face (orbits, nose, maxilla) than over the braincase.
     w = np.exp(-np.sum(((p - np.array([0.0, -0.075, 0.010])) / np.array([0.05, 0.04, 0.045])) ** 2, axis=1))
-    return 1.7 - 0.9 * w
+    nose = np.exp(-np.sum((p - np.array([0.0, -0.095, 0.015])) ** 2, axis=1) / 0.012 ** 2)
+    return 1.7 - 0.9 * w - 0.4 * nose
 
 
 @lru_cache(maxsize=2)

@@ -12,13 +12,13 @@ from .geodesic import geodesic_sphere
 from .mesh import edges_with_counts, vertex_normals
 
 
-def trace_outermost(sdf, origin, directions, r_max, r_start=None, tol=2e-6, max_steps=300):
+def trace_outermost(sdf, origin, directions, r_max, r_start=None, tol=1e-5, max_steps=200):
     """Outermost root of sdf along rays origin + r·direction.
 
     sdf: callable (n, 3) metres -> (n,) signed distance (negative inside). origin: (3,) or (n, 3) metres.
-    directions: (n, 3) unit.
-    r_start: optional (n,) radii just outside the expected root (from a previous pass) to save steps; any ray found
-    inside there restarts from r_max, which is outside everything. Returns (n,) radii, metres.
+    directions: (n, 3) unit. r_start: optional (n,) radii just outside the expected root (from a previous pass) to
+    save steps; any ray found inside there restarts from r_max, which must be outside everything.
+    Returns (n,) radii, metres, within tol of the root.
     """
     d = np.asarray(directions, float)
     n = len(d)
@@ -29,8 +29,9 @@ def trace_outermost(sdf, origin, directions, r_max, r_start=None, tol=2e-6, max_
     r[restart] = r_max
     if restart.any():
         f[restart] = sdf(o[restart] + r[restart, None] * d[restart])
-    r_out = r.copy()           # last radius known to be outside
-    r_in = np.full(n, -1.0)    # a radius known to be inside (-1: none yet)
+    r_out, f_out = r.copy(), f.copy()          # last radius known outside, and its value
+    r_in, f_in = np.full(n, -1.0), np.zeros(n)  # a radius known inside (-1: none yet)
+    side = np.zeros(n)                          # Illinois bookkeeping: which end was kept last
     active = np.abs(f) > tol
     for _ in range(max_steps):
         if not active.any():
@@ -38,25 +39,33 @@ def trace_outermost(sdf, origin, directions, r_max, r_start=None, tol=2e-6, max_
         idx = np.nonzero(active)[0]
         fi = f[idx]
         out = fi > 0
-        r_out[idx[out]] = r[idx[out]]
-        r_in[idx[~out]] = r[idx[~out]]
-        # Sphere tracing while outside; bisection once the root is bracketed. The step is damped because blends
-        # and offsets make the field only approximately a distance.
+        io, ii = idx[out], idx[~out]
+        # Illinois variant of false position: halve the value of an end that is kept twice in a row.
+        f_in[io] = np.where(side[io] > 0, 0.5 * f_in[io], f_in[io])
+        f_out[ii] = np.where(side[ii] < 0, 0.5 * f_out[ii], f_out[ii])
+        side[io], side[ii] = 1.0, -1.0
+        r_out[io], f_out[io] = r[io], fi[out]
+        r_in[ii], f_in[ii] = r[ii], fi[~out]
         bracketed = r_in[idx] >= 0
-        step = np.where(bracketed, 0.5 * (r_out[idx] + r_in[idx]) - r[idx], -0.9 * np.maximum(fi, tol))
-        r[idx] = np.maximum(r[idx] + step, 0.0)
+        # Sphere tracing (step = field value) until the root is bracketed, then false position inside the bracket.
+        ro, fo, rn, fn = r_out[idx], f_out[idx], r_in[idx], f_in[idx]
+        denom = np.where(np.abs(fo - fn) > 1e-30, fo - fn, 1e-30)
+        fp = ro - fo * (ro - rn) / denom
+        fp = np.where((fp < np.minimum(ro, rn)) | (fp > np.maximum(ro, rn)), 0.5 * (ro + rn), fp)
+        r[idx] = np.where(bracketed, fp, np.maximum(r[idx] - np.maximum(fi, 0.5 * tol), 0.0))
         f[idx] = sdf(o[idx] + r[idx, None] * d[idx])
-        done = (np.abs(f[idx]) <= tol) | (bracketed & (r_out[idx] - r_in[idx] < tol))
+        done = (np.abs(f[idx]) <= tol) | (bracketed & (np.abs(r_out[idx] - r_in[idx]) < tol))
         active[idx[done]] = False
     return r
 
 
-def relax(vertices, faces, project, sizing, iterations=30, pinned=None, step=0.45):
+def relax(vertices, faces, project, sizing, iterations=30, pinned=None, step=0.45, final_project=None):
     """Tangential spring relaxation toward edge lengths proportional to sizing, keeping vertices on the surface.
 
     vertices: (n, 3) metres, on the surface. project: callable (n, 3) -> (n, 3) points moved onto the surface.
     sizing: callable (k, 3) -> (k,) relative target edge length (any scale). pinned: optional (n,) bool, kept fixed.
-    Returns new (n, 3) vertices.
+    final_project: optional exact projection applied once at the end (project may then be a cheaper, approximate
+    one). Returns new (n, 3) vertices.
     """
     v = vertices.copy()
     e, _ = edges_with_counts(faces)
@@ -79,23 +88,93 @@ def relax(vertices, faces, project, sizing, iterations=30, pinned=None, step=0.4
         moved = v + disp
         moved[free] = project(moved[free])
         v[free] = moved[free]
+    if final_project is not None:
+        v[free] = final_project(v[free])
     return v
 
 
-def mesh_star_surface(sdf, center, frequency, sizing, r_max, iterations=40):
+def concentrate(directions, axis, gamma):
+    """Warp unit directions (n, 3) toward axis (3,): the angle θ from the axis becomes π·(θ/π)^gamma, so gamma > 1
+    packs directions near the axis (about gamma² times denser at it) while keeping the sphere's topology."""
+    a = np.asarray(axis, float) / np.linalg.norm(axis)
+    cos_t = np.clip(directions @ a, -1.0, 1.0)
+    theta = np.arccos(cos_t)
+    perp = directions - cos_t[:, None] * a
+    pn = np.linalg.norm(perp, axis=1, keepdims=True)
+    perp = np.where(pn > 1e-12, perp / np.maximum(pn, 1e-12), 0.0)
+    t2 = np.pi * (theta / np.pi) ** gamma
+    return np.cos(t2)[:, None] * a + np.sin(t2)[:, None] * perp
+
+
+def mesh_star_surface(sdf, center, frequency, sizing, r_max, iterations=40, focus=None):
     """Mesh the star-shaped surface sdf = 0 about center with a geodesic sphere of the given frequency.
 
+    focus: optional (axis (3,), gamma) to start from directions packed toward axis (see concentrate), so that the
+    relaxation only has to refine a density that is already close to the sizing field.
     Returns vertices (10n²+2, 3) metres and faces (20n², 3) int32, outward counter-clockwise.
     """
     center = np.asarray(center, float)
     dirs, faces = geodesic_sphere(frequency)
+    if focus is not None:
+        dirs = concentrate(dirs, *focus)
     r = trace_outermost(sdf, center, dirs, r_max)
     v = center + r[:, None] * dirs
+    project = star_projection(sdf, center, r_max, max_steps=8)
+    return relax(v, faces, project, sizing, iterations=iterations,
+                 final_project=star_projection(sdf, center, r_max)), faces
+
+
+def star_projection(sdf, center, r_max, max_steps=200):
+    """A callable moving points (n, 3) onto the surface along rays from center (outermost crossing). With few
+    max_steps it is approximate (used inside relaxation loops, where the next iteration corrects it)."""
+
     def project(p):
         d = p - center
         d /= np.linalg.norm(d, axis=1, keepdims=True)
-        rr = trace_outermost(sdf, center, d, r_max, r_start=np.linalg.norm(p - center, axis=1) + 0.004)
+        rr = trace_outermost(sdf, center, d, r_max, r_start=np.linalg.norm(p - center, axis=1) + 0.004,
+                             max_steps=max_steps)
+        # Starting near the old radius can land on the wall of an inner cavity; any ray with solid matter further
+        # out is traced again from outside everything.
+        probe = np.concatenate([center + (rr + k)[:, None] * d for k in (0.004, 0.012, 0.03)])
+        inner = (sdf(probe).reshape(3, -1) < 0).any(axis=0)
+        if inner.any():
+            rr[inner] = trace_outermost(sdf, center, d[inner], r_max, max_steps=max_steps)
         return center + rr[:, None] * d
 
-    v = relax(v, faces, project, sizing, iterations=iterations)
-    return v, faces
+    return project
+
+
+def untangle(vertices, faces, center, project, pinned=None, rounds=12):
+    """Remove folds that relaxation leaves where the surface grazes the rays: vertices of self-intersecting or
+    inward-facing triangles (and their neighbours) move to the mean direction of their neighbours and are cast
+    back. Returns (vertices (n, 3), number of offending faces left)."""
+    from .intersection import self_intersections
+    from .mesh import face_normals
+
+    v = vertices.copy()
+    e, _ = edges_with_counts(faces)
+    nbr = [[] for _ in range(len(v))]
+    for a, b in e:
+        nbr[a].append(b)
+        nbr[b].append(a)
+    free = np.ones(len(v), bool) if pinned is None else ~pinned
+    bad_faces = np.zeros(0, int)
+    for _ in range(rounds):
+        pairs = self_intersections(v, faces)
+        n = face_normals(v, faces)
+        radial = v[faces].mean(axis=1) - center
+        radial /= np.linalg.norm(radial, axis=1, keepdims=True)
+        # Faces may graze the rays at silhouettes; only clearly reversed ones count as folds.
+        inward = np.nonzero(np.sum(n * radial, axis=1) < -0.2)[0]
+        bad_faces = np.unique(np.concatenate([pairs.ravel(), inward]))
+        if len(bad_faces) == 0:
+            break
+        verts = np.unique(faces[bad_faces])
+        ring = np.unique(np.concatenate([verts] + [np.array(nbr[i]) for i in verts]))
+        ring = ring[free[ring]]
+        d = v - center
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        newd = np.array([d[nbr[i]].mean(axis=0) for i in ring])
+        r = np.linalg.norm(v[ring] - center, axis=1)
+        v[ring] = project(center + r[:, None] * newd / np.linalg.norm(newd, axis=1, keepdims=True))
+    return v, len(bad_faces)
