@@ -1,11 +1,13 @@
 """The bridge between Blender data and core arrays: property groups, scene conversion, the CLI, registration."""
 
-CLASSES = ()
+from . import properties
+
+CLASSES = properties.CLASSES
 
 
 def register_properties():
-    pass
+    properties.register_properties()
 
 
 def unregister_properties():
-    pass
+    properties.unregister_properties()

@@ -1,3 +1,5 @@
 """One module per user action; thin: validate, call addon/core, report."""
 
-CLASSES = ()
+from .add_head import MIMETIC_OT_add_head
+
+CLASSES = (MIMETIC_OT_add_head,)

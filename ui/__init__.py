@@ -1,11 +1,13 @@
 """Panels and menus (3D View sidebar tab "Mimetic", Add > Mesh)."""
 
-CLASSES = ()
+from . import menus, panels
+
+CLASSES = panels.CLASSES
 
 
 def register_menus():
-    pass
+    menus.register_menus()
 
 
 def unregister_menus():
-    pass
+    menus.unregister_menus()
