@@ -11,14 +11,16 @@ labio/bucco-lingual crown diameter at the height of contour and at the cervix. S
 Placement: every tooth is laid along its jaw's dental arch, a parabola in the occlusal plane. The upper arch is
 ``reference``'s: the incisal point (the contact of the central incisors) at y = ARCH_FRONT_Y, and the second molars'
 central fossae at (+-ARCH_HALF_WIDTH, ARCH_BACK_Y). The curve is the line of incisal edges and central fossae. The lower
-arch is the parabola's offset curve ``LOWER_ARCH_INSET`` inside it, the same at the front and at the sides: the normal
-overjet (2-3 mm) and puts the lower buccal cusps under the upper central fossae. Teeth follow the arch by arc length
-in table order from the midline, separated by equal interproximal gaps chosen so that the second molars' centres land
-on the arch's back point (never smaller than ``MIN_GAP``); each crown is bent along the arch like a real dental arch,
-so neighbouring crowns cannot cross.
+arch is the parabola's offset curve ``LOWER_ARCH_INSET`` inside it, the same at the front and at the sides, which gives
+the normal overjet (2-3 mm) and puts the lower buccal cusps under the upper central fossae. Teeth follow the arch by arc
+length in table order from the midline, separated by equal interproximal gaps chosen so that the second molars' centres
+land on the arch's back point (never smaller than ``MIN_GAP``); each crown is bent along the arch like a real dental
+arch, so neighbouring crowns cannot cross. (The gap is ~0.2-0.4 mm when the arch's length suits the table's widths; a
+longer arch spaces the teeth out rather than moving the molars off the reference point.)
 
 Vertically the upper crowns point down (-Z) with their lowest points on the occlusal plane (incisors reach
-``OVERBITE`` / 2 below it), the lower crowns point up to just under it (incisors ``OVERBITE`` / 2 above). The occlusal
+``OVERBITE`` / 2 below it, canines ``CANINE_OVERLAP`` / 2), the lower crowns point up to just under it (incisors
+``OVERBITE`` / 2 above, canines ``CANINE_OVERLAP`` / 2). The occlusal
 plane runs from OCCLUSAL_Z_FRONT at the incisal point to OCCLUSAL_Z_BACK at the second molars.
 
 FDI numbering: quadrant 1 upper right (-X), 2 upper left (+X), 3 lower left (+X), 4 lower right (-X); tooth 1 central
