@@ -25,24 +25,15 @@ def _mirror(p):
     return np.array([-p[0], p[1], p[2]])
 
 
-def dental_arch(n=21, z_front=None, z_back=None, inset=0.0):
-    """Points (n, 3) along the dental arch parabola of core.reference, right molars to left molars, metres.
-    inset moves the arch inward (toward the midline and back) by that many metres."""
+def dental_arch(n=21, z_front=None, z_back=None):
+    """Points (n, 3) along the dental arch parabola of core.reference, right molars to left molars, metres, at
+    heights z_front (incisors) to z_back (second molars), by default the occlusal plane."""
     x = np.linspace(-ref.ARCH_HALF_WIDTH, ref.ARCH_HALF_WIDTH, n)
     y = ref.ARCH_FRONT_Y + (ref.ARCH_BACK_Y - ref.ARCH_FRONT_Y) * (x / ref.ARCH_HALF_WIDTH) ** 2
     zf = ref.OCCLUSAL_Z_FRONT if z_front is None else z_front
     zb = ref.OCCLUSAL_Z_BACK if z_back is None else z_back
     z = zf + (zb - zf) * (x / ref.ARCH_HALF_WIDTH) ** 2
-    p = np.stack([x, y, z], axis=1)
-    if inset:
-        # Inward normal of the parabola in the occlusal plane.
-        dy_dx = 2 * (ref.ARCH_BACK_Y - ref.ARCH_FRONT_Y) * x / ref.ARCH_HALF_WIDTH ** 2
-        nrm = np.stack([-dy_dx, np.ones_like(x), np.zeros_like(x)], axis=1)
-        nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
-        p = p + inset * nrm * np.array([-1, 1, 1]) * np.sign(np.where(x == 0, 1, 1))[:, None]
-        p[:, 0] = np.sign(x) * np.maximum(np.abs(x) - inset * np.abs(nrm[:, 0]), 0)
-        p[:, 1] = y + inset * nrm[:, 1]
-    return p
+    return np.stack([x, y, z], axis=1)
 
 
 def cranium_field(p):
