@@ -20,7 +20,7 @@ from .errors import MimeticError
 from .mesh import TriMesh, boundary_loops, edges_with_counts
 from .sdf import ellipsoid, polyline_tube, round_cone, rotation_xyz, smax, smin, sphere
 from .skull import build_reference_skull, cranium_field, extreme_points, mandible_field
-from .star_mesher import mesh_star_surface, relax, star_projection, trace_outermost, untangle
+from .star_mesher import mesh_star_surface, relax, star_projection, symmetrize, trace_outermost, untangle
 from .tissue_depth import TABLE
 
 SKIN_CENTER = np.array([0.0, -0.005, 0.0])
@@ -45,6 +45,12 @@ for _s in (1, -1):
     ]
 
 
+# The bone fields are distance bounds, not exact distances: where their gradient is well below 1 a dilation by d
+# moves the surface by more than d. Over the slender nasal bones (gradient ~0.65) build thinner so that the
+# measured depth lands on the table's value; under the lower lids the lid blend over the eyeball adds ~1.5 mm.
+_BUILD_OFFSET_MM = {"rhinion": -2.0, "infraorbital_L": -1.5, "infraorbital_R": -1.5}
+
+
 class _DepthField:
     """Soft-tissue depth (n,) metres at points: normalised Gaussian interpolation of anchor depths."""
 
@@ -52,7 +58,7 @@ class _DepthField:
         pos, dep = [], []
         for t in TABLE:
             pos.append(bone_landmarks[t.skull_landmark])
-            dep.append(t.nominal_mm)
+            dep.append(t.nominal_mm + _BUILD_OFFSET_MM.get(t.skull_landmark, 0.0))
         for p, d in _ANCHORS:
             pos.append(p)
             dep.append(d)
@@ -263,8 +269,9 @@ def _front_lift(field, xz):
 
 
 def _mesh_and_cut(field, freq):
-    v, f = mesh_star_surface(field, SKIN_CENTER, freq, _sizing, r_max=0.45, iterations=30,
-                             focus=(np.array([0.0, -1.0, -0.25]), 1.35))
+    # The design is mirror-symmetric; the mesh is kept exactly so (muscles and tests rely on it).
+    v, f, partner = mesh_star_surface(field, SKIN_CENTER, freq, _sizing, r_max=0.45, iterations=30,
+                                      focus=(np.array([0.0, -1.0, -0.25]), 1.35), mirror_x=True)
     tri = v[f]
     slits = {"eye_L": eye_slit("L"), "eye_R": eye_slit("R"), "mouth": mouth_slit()}
     front = tri[:, :, 1].max(axis=1) < -0.06
@@ -272,7 +279,12 @@ def _mesh_and_cut(field, freq):
     for sl in slits.values():
         remove |= front & sl.crosses(tri[:, :, [0, 2]])
     f = _remove_faces(f, remove)
-    v, f, _ = _compact(v, f)
+    v, f, used = _compact(v, f)
+    remap = -np.ones(len(partner), np.int64)
+    remap[used] = np.arange(len(used))
+    partner = remap[partner[used]]
+    if np.any(partner < 0):
+        raise MimeticError("generic head: the openings were not cut symmetrically")
     loops = boundary_loops(f)
     if len(loops) != 4:
         raise MimeticError(f"generic head: expected 4 openings after cutting, found {len(loops)}")
@@ -325,9 +337,10 @@ def _mesh_and_cut(field, freq):
     pinned[loop] = True
 
     exact = star_projection(field, SKIN_CENTER, 0.45)
+    v = symmetrize(v, partner)
     v = relax(v, f, star_projection(field, SKIN_CENTER, 0.45, max_steps=8), _sizing, iterations=15, pinned=pinned,
-              final_project=exact)
-    v, left = untangle(v, f, SKIN_CENTER, exact, pinned=pinned)
+              final_project=exact, partner=partner)
+    v, left = untangle(v, f, SKIN_CENTER, exact, pinned=pinned, partner=partner)
     if left:
         raise MimeticError(f"generic head: {left} folded triangles remain after untangling")
     return v, f, openings, corners

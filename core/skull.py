@@ -195,15 +195,16 @@ class ReferenceSkull:
 def _cranium_sizing(p):
     # Finer triangles over the face (orbits, nose, maxilla) than over the braincase.
     w = np.exp(-np.sum(((p - np.array([0.0, -0.075, 0.010])) / np.array([0.05, 0.04, 0.045])) ** 2, axis=1))
-    nose = np.exp(-np.sum((p - np.array([0.0, -0.095, 0.015])) ** 2, axis=1) / 0.012 ** 2)
-    return 1.7 - 0.9 * w - 0.4 * nose
+    # The nasal bones are only ~4 mm thick at their tip: resolve them finely or their soft-tissue depth reads wrong.
+    nose = np.exp(-np.sum((p - np.array([0.0, -0.097, 0.014])) ** 2, axis=1) / 0.010 ** 2)
+    return 1.7 - 0.9 * w - 0.55 * nose
 
 
 @lru_cache(maxsize=2)
 def build_reference_skull(cranium_frequency=18, mandible_ring=20):
     """Build (and cache) the reference skull. Returns a ReferenceSkull; treat its arrays as read-only."""
-    v, f = mesh_star_surface(cranium_field, CRANIUM_CENTER, cranium_frequency, _cranium_sizing, r_max=0.25,
-                             iterations=30)
+    v, f, _ = mesh_star_surface(cranium_field, CRANIUM_CENTER, cranium_frequency, _cranium_sizing, r_max=0.25,
+                             iterations=30, mirror_x=True)
     cranium = TriMesh(v, f, name="cranium")
     mv, mf = tube_mesh(mandible_tube(), ring=mandible_ring)
     mandible = TriMesh(mv, mf, name="mandible")

@@ -59,13 +59,39 @@ def trace_outermost(sdf, origin, directions, r_max, r_start=None, tol=1e-5, max_
     return r
 
 
-def relax(vertices, faces, project, sizing, iterations=30, pinned=None, step=0.45, final_project=None):
+_MIRROR = np.array([-1.0, 1.0, 1.0])
+
+
+def mirror_partners(points, decimals=7):
+    """(n,) int: for each point (n, 3) the index of its mirror image across x = 0 (itself on the plane).
+    Raises ValueError when the point set is not mirror-symmetric."""
+    key = np.round(points * 10 ** decimals).astype(np.int64)
+    index = {tuple(k): i for i, k in enumerate(key)}
+    mk = np.round(points * _MIRROR * 10 ** decimals).astype(np.int64)
+    try:
+        return np.array([index[tuple(k)] for k in mk], dtype=np.int64)
+    except KeyError:
+        raise ValueError("point set is not mirror-symmetric across x = 0") from None
+
+
+def symmetrize(vertices, partner):
+    """Average each vertex (n, 3) with the mirror image of its partner: an exactly x-symmetric copy."""
+    if partner is None:
+        return vertices
+    v = 0.5 * (vertices + vertices[partner] * _MIRROR)
+    v[partner == np.arange(len(v)), 0] = 0.0
+    return v
+
+
+def relax(vertices, faces, project, sizing, iterations=30, pinned=None, step=0.45, final_project=None,
+          partner=None):
     """Tangential spring relaxation toward edge lengths proportional to sizing, keeping vertices on the surface.
 
     vertices: (n, 3) metres, on the surface. project: callable (n, 3) -> (n, 3) points moved onto the surface.
     sizing: callable (k, 3) -> (k,) relative target edge length (any scale). pinned: optional (n,) bool, kept fixed.
     final_project: optional exact projection applied once at the end (project may then be a cheaper, approximate
-    one). Returns new (n, 3) vertices.
+    one). partner: optional (n,) mirror partners (see mirror_partners); the result is then exactly x-symmetric,
+    so a symmetric design gives a symmetric mesh despite the tracer's tolerance. Returns new (n, 3) vertices.
     """
     v = vertices.copy()
     e, _ = edges_with_counts(faces)
@@ -88,9 +114,10 @@ def relax(vertices, faces, project, sizing, iterations=30, pinned=None, step=0.4
         moved = v + disp
         moved[free] = project(moved[free])
         v[free] = moved[free]
+        v = symmetrize(v, partner)
     if final_project is not None:
         v[free] = final_project(v[free])
-    return v
+    return symmetrize(v, partner)
 
 
 def concentrate(directions, axis, gamma):
@@ -106,22 +133,26 @@ def concentrate(directions, axis, gamma):
     return np.cos(t2)[:, None] * a + np.sin(t2)[:, None] * perp
 
 
-def mesh_star_surface(sdf, center, frequency, sizing, r_max, iterations=40, focus=None):
+def mesh_star_surface(sdf, center, frequency, sizing, r_max, iterations=40, focus=None, mirror_x=False):
     """Mesh the star-shaped surface sdf = 0 about center with a geodesic sphere of the given frequency.
 
     focus: optional (axis (3,), gamma) to start from directions packed toward axis (see concentrate), so that the
-    relaxation only has to refine a density that is already close to the sizing field.
-    Returns vertices (10n²+2, 3) metres and faces (20n², 3) int32, outward counter-clockwise.
+    relaxation only has to refine a density that is already close to the sizing field. mirror_x: keep the mesh
+    exactly symmetric across x = 0 (for a symmetric surface, sizing and focus).
+    Returns vertices (10n²+2, 3) metres, faces (20n², 3) int32 outward counter-clockwise, and the (n,) mirror
+    partners (None unless mirror_x).
     """
     center = np.asarray(center, float)
     dirs, faces = geodesic_sphere(frequency)
+    partner = mirror_partners(dirs) if mirror_x else None
     if focus is not None:
-        dirs = concentrate(dirs, *focus)
+        dirs = symmetrize(concentrate(dirs, *focus), partner)
     r = trace_outermost(sdf, center, dirs, r_max)
     v = center + r[:, None] * dirs
     project = star_projection(sdf, center, r_max, max_steps=8)
-    return relax(v, faces, project, sizing, iterations=iterations,
-                 final_project=star_projection(sdf, center, r_max)), faces
+    v = relax(v, faces, project, sizing, iterations=iterations, final_project=star_projection(sdf, center, r_max),
+              partner=partner)
+    return v, faces, partner
 
 
 def star_projection(sdf, center, r_max, max_steps=200):
@@ -144,7 +175,7 @@ def star_projection(sdf, center, r_max, max_steps=200):
     return project
 
 
-def untangle(vertices, faces, center, project, pinned=None, rounds=12):
+def untangle(vertices, faces, center, project, pinned=None, rounds=12, partner=None):
     """Remove folds that relaxation leaves where the surface grazes the rays: vertices of self-intersecting or
     inward-facing triangles (and their neighbours) move to the mean direction of their neighbours and are cast
     back. Returns (vertices (n, 3), number of offending faces left)."""
@@ -177,4 +208,5 @@ def untangle(vertices, faces, center, project, pinned=None, rounds=12):
         newd = np.array([d[nbr[i]].mean(axis=0) for i in ring])
         r = np.linalg.norm(v[ring] - center, axis=1)
         v[ring] = project(center + r[:, None] * newd / np.linalg.norm(newd, axis=1, keepdims=True))
+        v = symmetrize(v, partner)
     return v, len(bad_faces)

@@ -71,8 +71,10 @@ def test_skin_is_mirror_symmetric(head):
     v = head.skin.vertices
     mirrored = v * np.array([-1.0, 1.0, 1.0])
     _, dist, _ = closest_points(v, head.skin.faces, mirrored)
-    # Symmetric up to the surface tracer's tolerance (10 µm per cast, a few casts per vertex).
-    assert np.median(dist) < 1e-9 and dist.max() < 1e-4
+    # Exactly symmetric: muscles on mirror sides must see mirror skins (issue 3 asks for 1e-6 relative).
+    assert dist.max() < 1e-12
+    partner = np.argmin(np.linalg.norm(v[:, None] - mirrored[None], axis=2), axis=1)
+    assert np.all(partner[partner] == np.arange(len(v)))
 
 
 def test_landmarks_lie_on_the_skin(head):
@@ -96,17 +98,25 @@ def test_skull_lies_inside_the_skin(head):
 
 
 def test_tissue_depths_at_landmarks_within_the_cited_ranges(head):
-    sv, sf = _skull_mesh(head)
+    # Depth as the tables define it: from the bone landmark to its skin landmark on the skin mesh.
     pos = head.landmark_positions()
-    pts = np.array([pos[t.skin_landmark] for t in TABLE])
-    _, depth, _ = closest_points(sv, sf, pts)
-    depth_mm = depth * 1000
-    for t, d in zip(TABLE, depth_mm):
-        if t.skin_landmark == "rhinion":
-            # The nasal bones' tip is thinner than the cranium mesh resolves: known deviation, bounded here.
-            assert 2.0 <= d <= 7.0, (t.skin_landmark, d)
-            continue
+    for t in TABLE:
+        d = np.linalg.norm(pos[t.skin_landmark] - head.bone_landmarks[t.skull_landmark]) * 1000
         assert t.low_mm <= d <= t.high_mm, (t.skin_landmark, round(float(d), 2), t.low_mm, t.high_mm)
+        # And it is measured along the table's direction (within 30 degrees), not across to some other bone.
+        u = (pos[t.skin_landmark] - head.bone_landmarks[t.skull_landmark]) / (d / 1000)
+        assert u @ np.array(t.direction) > np.cos(np.radians(30)), t.skin_landmark
+
+
+def test_bone_landmarks_lie_on_the_skull_meshes(head):
+    sv, sf = _skull_mesh(head)
+    names = [t.skull_landmark for t in TABLE]
+    _, dist, _ = closest_points(sv, sf, np.array([head.bone_landmarks[k] for k in names]))
+    assert dist.max() < 0.002, dict(zip(names, (dist * 1000).round(2)))
+    # Nothing thinner than the table's lowest value separates the skin from the bone anywhere on the face either.
+    pos = head.landmark_positions()
+    _, skin_to_bone, _ = closest_points(sv, sf, np.array([pos[t.skin_landmark] for t in TABLE]))
+    assert skin_to_bone.min() * 1000 >= min(t.low_mm for t in TABLE) - 0.5
 
 
 def _rotation(axis, angle):
