@@ -85,7 +85,7 @@ def _lip_tube(p, upper):
 
 
 def _ear(p, s):
-    c = np.array([s * 0.0735, 0.012, 0.004])
+    c = np.array([s * 0.0770, 0.012, 0.004])
     R = rotation_xyz(rx=-0.25, rz=s * 0.12)
     d = ellipsoid(p, c, np.array([0.010, 0.0165, 0.030]), R)
     d = smax(d, -sphere(p, c + np.array([s * 0.011, -0.003, -0.004]), 0.0085), 0.003)     # concha
@@ -93,7 +93,9 @@ def _ear(p, s):
                            0.0032, 0.0028), 0.003)                                      # helix rim at the back
     d = smin(d, ellipsoid(p, c + np.array([-s * 0.001, 0.002, -0.026]), np.array([0.0055, 0.008, 0.008])),
              0.004)                                                                     # lobule
-    return smin(d, sphere(p, np.array([s * 0.0735, -0.006, 0.000]), 0.0042), 0.003)     # tragus
+    d = smin(d, sphere(p, np.array([s * 0.0735, -0.006, 0.000]), 0.0042), 0.003)        # tragus
+    # Behind the rim the ear slopes back to the scalp: no overhang for the rays from the head's centre to miss.
+    return smin(d, ellipsoid(p, c + np.array([-s * 0.006, 0.012, 0.0]), np.array([0.007, 0.009, 0.026]), R), 0.006)
 
 
 def make_skin_field(bone_landmarks):
@@ -101,13 +103,21 @@ def make_skin_field(bone_landmarks):
     depth = _DepthField(bone_landmarks)
 
     def field(p):
-        d = np.minimum(cranium_field(p), mandible_field(p)) - depth(p)
+        d = np.minimum(cranium_field(p, fossae=False), mandible_field(p)) - depth(p)
+        # Masseter and parotid over the ramus, buccal fat in the cheeks: the face is not a skull under a sheet.
+        for s in (1, -1):
+            d = smin(d, ellipsoid(p, np.array([s * 0.052, -0.030, -0.042]), np.array([0.010, 0.021, 0.032]),
+                                  rotation_xyz(rx=0.35)), 0.012)
+            d = smin(d, ellipsoid(p, np.array([s * 0.040, -0.066, -0.022]), np.array([0.018, 0.018, 0.026])),
+                     0.020)
+            # Temple to cheek over the zygomatic arch, so the arch reads as a soft rise, not a ridge.
+            d = smin(d, ellipsoid(p, np.array([s * 0.058, -0.036, 0.006]), np.array([0.012, 0.034, 0.024])), 0.015)
         # Neck, blended into the jaw and the occiput.
         d = smin(d, round_cone(p, np.array([0.0, 0.016, -0.30]), np.array([0.0, 0.012, -0.045]), 0.062, 0.055),
                  0.03)
         d = smin(d, ellipsoid(p, np.array([0.0, -0.040, -0.140]), np.array([0.013, 0.012, 0.016])), 0.012)
         # Floor of the mouth and submandibular tissue fill the mandible's U, so chin and neck meet in one surface.
-        d = smin(d, ellipsoid(p, np.array([0.0, -0.040, -0.078]), np.array([0.042, 0.042, 0.024])), 0.015)
+        d = smin(d, ellipsoid(p, np.array([0.0, -0.042, -0.080]), np.array([0.044, 0.044, 0.026])), 0.022)
         # Philtrum and lips.
         d = smin(d, ellipsoid(p, np.array([0.0, -0.0905, -0.030]), np.array([0.016, 0.0095, 0.012])), 0.006)
         lips = np.minimum(_lip_tube(p, True), _lip_tube(p, False))
@@ -230,15 +240,18 @@ class SkinBuild:
 
 
 def _sizing(p):
-    """Relative edge length: 1 at the eyes, nose and mouth, ~1.7 over the rest of the face, 3 on the vault and neck
-    (paper §3.1: the eyes and mouth need a finer mesh to deform well)."""
+    """Relative edge length: 1 at the eyes, nose and mouth, ~1.7 over the rest of the face and the ears, 3 on the
+    vault and 2 down the neck (paper §3.1: the eyes and mouth need a finer mesh to deform well)."""
     core = np.zeros(len(p))
     for c, sig in ((ref.EYE_CENTER_L + [0, -0.008, 0], 0.018), (ref.EYE_CENTER_R + [0, -0.008, 0], 0.018),
                    (np.array([0.0, -0.100, -0.045]), 0.024), (np.array([0.0, -0.108, -0.008]), 0.017)):
         core = np.maximum(core, np.exp(-np.sum((p - c) ** 2, axis=1) / sig ** 2))
     face = np.exp(-np.sum(((p - np.array([0.0, -0.080, -0.010])) / np.array([0.060, 0.045, 0.075])) ** 2, axis=1))
+    q = p.copy()
+    q[:, 0] = np.abs(q[:, 0])
+    ears = np.exp(-np.sum((q - np.array([0.075, 0.012, 0.004])) ** 2, axis=1) / 0.022 ** 2)
     neck = np.clip((-0.09 - p[:, 2]) / 0.05, 0.0, 1.0)
-    return 3.0 - 1.3 * face - 0.7 * core - 0.9 * neck
+    return 3.0 - 1.3 * face - 0.7 * core - 1.3 * ears - 0.9 * neck
 
 
 def build_skin(target_faces=3600, bone_landmarks=None):

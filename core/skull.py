@@ -36,8 +36,9 @@ def dental_arch(n=21, z_front=None, z_back=None):
     return np.stack([x, y, z], axis=1)
 
 
-def cranium_field(p):
-    """Cranium (neurocranium + facial skeleton without the mandible): (n,) metres, negative inside bone."""
+def cranium_field(p, fossae=True):
+    """Cranium (neurocranium + facial skeleton without the mandible): (n,) metres, negative inside bone.
+    fossae=False leaves the temporal fossae filled, as the temporalis muscle fills them under the skin."""
     # Braincase: a long ellipsoid, slightly flattened at the sides and taller at the back.
     d = ellipsoid(p, np.array([0.0, 0.010, 0.038]), np.array([0.070, 0.094, 0.087]))
     d = smin(d, ellipsoid(p, np.array([0.0, 0.052, 0.030]), np.array([0.060, 0.055, 0.070])), 0.02)  # occiput
@@ -66,7 +67,7 @@ def cranium_field(p):
     d = smin(d, round_cone(p, np.array([0.0, -0.084, 0.030]), np.array([0.0, -0.0985, 0.012]), 0.0055, 0.0042),
              0.004)
     # Temporal fossae: shallow hollows above the arches.
-    for s in (1, -1):
+    for s in ((1, -1) if fossae else ()):
         d = smax(d, -ellipsoid(p, np.array([s * 0.081, -0.035, 0.020]), np.array([0.018, 0.026, 0.028])), 0.01)
     return d
 
