@@ -7,6 +7,7 @@ traceback of the latter).
 
 import argparse
 import json
+import math
 import os
 import sys
 import tempfile
@@ -15,6 +16,8 @@ import traceback
 from ..core.errors import MimeticError
 
 EYE_COLOURS = ("blue", "green", "brown")
+EXPRESSION_NAMES = ("neutral", "smile", "f", "i", "u", "jaw_open")   # core.expressions, without importing numpy here
+JAW_NAMES = ("jaw", "jaw_translation")
 
 
 class UsageError(Exception):
@@ -41,14 +44,39 @@ def build_parser():
     p = _Parser(prog="mimetic", description="Mimetic headless tools.")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
-    demo = sub.add_parser("demo", help="build the generic head; write demo.blend, preview.png and report.json",
+    demo = sub.add_parser("demo", help="build the generic head; write demo.blend, preview.png, poses.png and "
+                                       "report.json",
                           description="Build the generic head into a fresh scene with a camera and a light, render a "
-                                      "front and a three-quarter preview, and write DIR/demo.blend, "
-                                      "DIR/preview.png and DIR/report.json (timings and counts).")
+                                      "front and a three-quarter preview, build its muscles, render six posed "
+                                      "expressions from the front and the side, and write DIR/demo.blend, "
+                                      "DIR/preview.png, DIR/poses.png and DIR/report.json (timings and counts).")
     demo.add_argument("--out", required=True, metavar="DIR", help="output folder (created if missing)")
     demo.add_argument("--faces", type=_faces, default=3600, metavar="N", help="target skin triangles (3600)")
     demo.add_argument("--eye-colour", choices=EYE_COLOURS, default="brown", help="iris colour (brown)")
     demo.set_defaults(func=run_demo)
+    pose = sub.add_parser("pose", help="pose a head by muscle and jaw parameters; write the posed .blend (and a PNG)",
+                          description="Pose a head through the face engine's static solve and write it to OUT.blend: "
+                                      "the generic head unless --head names a .blend with a Mimetic head (its muscles "
+                                      "are used when it has them, else the default set is fitted). NAME is a muscle "
+                                      "parameter ('<muscle>' contraction 0..1, '<sphincter>.protrusion' -1..1), "
+                                      "'jaw' (opening, degrees) or 'jaw_translation' (forward, mm).")
+    pose.add_argument("--head", metavar="FILE.blend", help="a .blend holding one Mimetic head (default: the generic "
+                                                           "head)")
+    pose.add_argument("--set", dest="values", action="append", default=[], metavar="NAME=VALUE",
+                      help="a pose parameter; repeat for more")
+    pose.add_argument("--expression", metavar="NAME",
+                      help="start from a named pose (" + ", ".join(EXPRESSION_NAMES) + "); --set overrides it")
+    pose.add_argument("--out", required=True, metavar="OUT.blend", help="the posed head's .blend")
+    pose.add_argument("--png", metavar="OUT.png", help="also render a front and a three-quarter preview")
+    pose.set_defaults(func=run_pose)
+    bench = sub.add_parser("bench", help="run a benchmark from a checkout's tests/benchmarks (prints tables)",
+                           description="Run tests/benchmarks/NAME.py of a Mimetic checkout: it prints tables, and "
+                                       "with --json/--png writes its figures and a plot. The benchmarks live in the "
+                                       "repository, not in the installed extension.")
+    bench.add_argument("name", metavar="NAME", help="the benchmark, e.g. engine")
+    bench.add_argument("--json", metavar="FILE", help="write the figures as JSON")
+    bench.add_argument("--png", metavar="FILE", help="write a plot")
+    bench.set_defaults(func=run_bench)
     return p
 
 
@@ -75,9 +103,137 @@ def run_demo(args):
     with open(os.path.join(out, "report.json"), "w") as f:
         json.dump(report, f, indent=2)
     s = report["stages_s"]
-    print(f"mimetic: wrote {out}/demo.blend, preview.png, report.json — build {s['build_head']:.1f} s, "
-          f"scene {s['write_scene']:.2f} s, render {s['render']:.1f} s, save {s['save']:.2f} s")
+    print(f"mimetic: wrote {out}/demo.blend, preview.png, poses.png, report.json — build {s['build_head']:.1f} s, "
+          f"scene {s['write_scene']:.2f} s, render {s['render']:.1f} s, muscles {s['build_muscles']:.2f} s, "
+          f"save {s['save']:.2f} s, poses {s['pose']:.1f} s + render {s['render_poses']:.1f} s")
     return 0
+
+
+def writable_file(path, option, suffix):
+    """Absolute `path` after checking its suffix and that its folder takes files; raises UsageError saying why not."""
+    path = os.path.abspath(path)
+    if not path.lower().endswith(suffix):
+        raise UsageError(f"{option} {path} must end in {suffix}")
+    if os.path.isdir(path):
+        raise UsageError(f"{option} {path} is a folder")
+    folder = os.path.dirname(path)
+    try:
+        writable_dir(folder)
+    except UsageError:
+        raise UsageError(f"{option} {path}: its folder {folder} is not a writable folder") from None
+    return path
+
+
+def parse_settings(values):
+    """`--set NAME=VALUE` strings -> {name: float}; raises UsageError for a malformed or repeated one."""
+    out = {}
+    for text in values:
+        name, eq, value = text.partition("=")
+        name = name.strip()
+        if not eq or not name:
+            raise UsageError(f"--set {text!r} must read NAME=VALUE")
+        try:
+            number = float(value)
+        except ValueError:
+            raise UsageError(f"--set {name}={value}: the value must be a number") from None
+        if not math.isfinite(number):
+            raise UsageError(f"--set {name}={value}: the value must be a finite number")
+        if name in out:
+            raise UsageError(f"--set {name} is given twice")
+        out[name] = number
+    return out
+
+
+def check_settings(settings, parameter_names):
+    """Split settings into (muscle parameters, jaw radians, jaw translation metres) after checking every name is known
+    and every value in its range; raises UsageError naming the name (and the known ones) or the range."""
+    from .properties import JAW_ROTATION_RANGE, JAW_TRANSLATION_RANGE
+
+    known = list(parameter_names) + list(JAW_NAMES)
+    for name in settings:
+        if name not in known:
+            raise UsageError(f"unknown pose parameter '{name}' (known: {', '.join(known)})")
+    muscles = {}
+    for name, v in settings.items():
+        if name == "jaw":
+            lo, hi = (math.degrees(x) for x in JAW_ROTATION_RANGE)
+            if not lo <= v <= hi:
+                raise UsageError(f"--set jaw={v:g}: out of range; the jaw opens {lo:.3g} to {hi:.3g} degrees "
+                                 f"(negative closes past rest)")
+        elif name == "jaw_translation":
+            lo, hi = (x * 1000 for x in JAW_TRANSLATION_RANGE)
+            if not lo <= v <= hi:
+                raise UsageError(f"--set jaw_translation={v:g}: out of range; the jaw slides {lo:g} to {hi:g} mm "
+                                 f"(forward positive)")
+        elif name.endswith(".protrusion"):
+            if not -1.0 <= v <= 1.0:
+                raise UsageError(f"--set {name}={v:g}: out of range; a protrusion is -1 (tucked in) to 1")
+            muscles[name] = v
+        else:
+            if not 0.0 <= v <= 1.0:
+                raise UsageError(f"--set {name}={v:g}: out of range; a contraction is 0 (relaxed) to 1")
+            muscles[name] = v
+    return (muscles, math.radians(settings.get("jaw", 0.0)), settings.get("jaw_translation", 0.0) / 1000.0)
+
+
+def run_pose(args):
+    out = writable_file(args.out, "--out", ".blend")
+    png = writable_file(args.png, "--png", ".png") if args.png else None
+    head_path = None
+    if args.head is not None:
+        head_path = os.path.abspath(args.head)
+        if not os.path.isfile(head_path):
+            raise UsageError(f"--head {head_path}: no such file")
+    if args.expression is not None and args.expression not in EXPRESSION_NAMES:
+        raise UsageError(f"unknown expression '{args.expression}' (known: {', '.join(EXPRESSION_NAMES)})")
+    settings = parse_settings(args.values)
+    from . import demo
+
+    if args.expression is not None:
+        from ..core.expressions import by_name
+
+        e = by_name()[args.expression]
+        settings = {**e.muscles, "jaw": math.degrees(e.jaw_rotation), "jaw_translation": e.jaw_translation * 1000,
+                    **settings}
+    with demo.PoseSession(head_path) as session:
+        # The names are checked before the slow part (building the generic head, fitting muscles).
+        muscles, jaw, translation = check_settings(settings, session.parameter_names())
+        report = session.pose(muscles, jaw, translation, out, png)
+    s = report["stages_s"]
+    made = f"{out}" + (f" and {png}" if png else "")
+    print(f"mimetic: wrote {made} — head {s['head']:.1f} s, muscles {s['muscles']:.2f} s, engine "
+          f"{s.get('build_engine', 0.0):.2f} s, static solve {s['solve']:.3f} s"
+          + (f", render {s['render']:.1f} s" if png else ""))
+    return 0
+
+
+def run_bench(args):
+    """Dispatch to tests/benchmarks/NAME.py's main(args), found next to this package in a checkout."""
+    import importlib
+    import re
+    from pathlib import Path
+
+    if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", args.name):
+        raise UsageError(f"benchmark name {args.name!r} is not a module name")
+    root = Path(__file__).resolve().parents[1]           # the package folder is the repository root
+    script = root / "tests" / "benchmarks" / f"{args.name}.py"
+    if not (root / "tests" / "__init__.py").is_file():
+        raise MimeticError(f"benchmarks need a checkout: {root} has no tests package (the installed extension "
+                           f"does not ship them)")
+    if not script.is_file():
+        known = sorted(p.stem for p in script.parent.glob("*.py") if not p.stem.startswith("_"))
+        raise UsageError(f"no benchmark '{args.name}' in {script.parent} (known: {', '.join(known) or 'none'})")
+    for option in ("json", "png"):
+        if getattr(args, option):
+            setattr(args, option, writable_file(getattr(args, option), f"--{option}", f".{option}"))
+    # `tests` is imported as a top-level package of the checkout, as pytest does.
+    if str(root) not in sys.path:
+        sys.path.insert(0, str(root))
+    try:
+        module = importlib.import_module(f"tests.benchmarks.{args.name}")
+    except ImportError as e:
+        raise MimeticError(f"cannot import the benchmark {script}: {e}") from None
+    return int(module.main(args) or 0)
 
 
 def _say(message):

@@ -1,5 +1,9 @@
-"""The demo: the generic head in a fresh scene with a studio, a two-view preview, the .blend, and a report of what it
-cost. Shared by `python -m mimetic demo` and `blender -b -c mimetic demo` (addon.cli)."""
+"""The headless programs behind the CLI (addon.cli), shared by `python -m mimetic …` and `blender -b -c mimetic …`:
+
+- demo: the generic head in a fresh scene with a studio, a two-view preview, its muscles, a sheet of posed
+  expressions (poses.png), the .blend, and a report of what each stage cost;
+- pose: one head (the generic one or a .blend's) posed by muscle and jaw parameters into a .blend and a preview.
+"""
 
 import os
 import time
@@ -28,9 +32,10 @@ def _build_timings(head):
 
 
 def _object_counts(collection):
+    """The head's parts (muscles and their displays are reported apart)."""
     counts = {}
     for obj in sorted(collection.all_objects, key=lambda o: o.name):
-        if obj.type == 'MESH':
+        if obj.type == 'MESH' and obj.mimetic.role != "NONE":
             counts[obj.name] = {"role": obj.mimetic.role, "vertices": len(obj.data.vertices),
                                 "triangles": sum(len(p.vertices) - 2 for p in obj.data.polygons)}
     return counts
@@ -47,6 +52,7 @@ def demo(out, faces=3600, eye_colour="brown"):
     the caller writes it. Raises MimeticError for what the user can fix (e.g. faces out of range)."""
     from ..core import generic_head
     from . import preview
+    from .muscles import build_muscles
     from .scene import head_root_of, write_head
 
     stages = {}
@@ -81,9 +87,17 @@ def demo(out, faces=3600, eye_colour="brown"):
         stages["write_preview"] = time.perf_counter() - t
 
         t = time.perf_counter()
+        skin = head_root_of(collection)
+        fitted, _, _ = build_muscles(skin)
+        stages["build_muscles"] = time.perf_counter() - t
+
+        t = time.perf_counter()
         blend_path = os.path.join(out, "demo.blend")
         bpy.ops.wm.save_as_mainfile(filepath=blend_path, check_existing=False)
         stages["save"] = time.perf_counter() - t
+
+        poses_path = os.path.join(out, "poses.png")
+        poses = pose_sheet(skin, scene, camera, poses_path, stages)
 
         background = [preview.to_display(c) for c in preview.BACKGROUND]
         report = {
@@ -97,6 +111,9 @@ def demo(out, faces=3600, eye_colour="brown"):
             "total_s": time.perf_counter() - t_all,
             "objects": _object_counts(collection),
             "files": {"blend": blend_path, "preview": preview_path},
+            "poses_png": poses_path,
+            "muscles": {m.name: {"kind": m.kind, "fibres": len(m.fibres)} for m in fitted.muscles},
+            "poses": poses,
             "preview": {"size": list(sheet.shape[1::-1]), "view_size": list(preview.VIEW_SIZE),
                         "views": list(images), "fill_target": preview.FILL,
                         "head_share": {k: head_share(img, background) for k, img in images.items()}},
@@ -106,3 +123,147 @@ def demo(out, faces=3600, eye_colour="brown"):
             from .. import unregister
             unregister()
     return report
+
+
+# --- poses --------------------------------------------------------------------------------------------------------
+
+POSE_VIEWS = {"front": (0.0, 2.0), "side": (90.0, 2.0)}   # the side from the subject's left
+POSE_VIEW_SIZE = (320, 320)
+POSE_FILL = 0.78               # of the mouth region at rest: room for the chin when the jaw opens
+
+
+def _describe(e):
+    """A short line of an expression's parameters for its cell: grouped L/R muscles, jaw in degrees."""
+    import math
+
+    parts, seen = [], set()
+    for name, v in e.muscles.items():
+        base = name[:-2] if name.endswith(("_L", "_R")) else name
+        if base in seen:
+            continue
+        seen.add(base)
+        short = base.replace("orbicularis_oris_", "oo_").replace("zygomaticus_major", "zyg").replace(
+            "levator_labii_superioris", "lls").replace("depressor_labii_inferioris", "dli").replace(
+            "buccinator", "bucc").replace(".protrusion", " prot")
+        parts.append(f"{short} {v:g}")
+    if e.jaw_rotation:
+        parts.append(f"jaw {math.degrees(e.jaw_rotation):.0f} deg")
+    return ", ".join(parts) or "rest"
+
+
+def pose_sheet(skin, scene, camera, path, stages):
+    """Render every core.expressions pose from the front and the side into a labelled grid at `path` (three poses a
+    row); the head is back at rest afterwards. Adds its stage times to `stages`; returns per pose its parameters,
+    the static solve's seconds and the render's."""
+    from ..core.expressions import EXPRESSIONS
+    from . import pose, preview
+
+    points = preview.mouth_points(skin)
+    out, cells = {}, []
+    solve_total = render_total = 0.0
+    for e in EXPRESSIONS:
+        pose.set_pose(skin, e.muscles, e.jaw_rotation, e.jaw_translation)
+        timings = pose.apply_pose(skin)
+        t = time.perf_counter()
+        images = preview.render_views(scene, camera, points, views=POSE_VIEWS, size=POSE_VIEW_SIZE, fill=POSE_FILL)
+        render_s = time.perf_counter() - t
+        cells.append((e.label, _describe(e), preview.side_by_side(images.values())))
+        out[e.name] = {"label": e.label, "muscles": dict(e.muscles), "jaw_rotation_rad": e.jaw_rotation,
+                       "jaw_translation_m": e.jaw_translation, "solve_s": timings.get("solve_s", 0.0),
+                       "build_engine_s": timings.get("build_engine_s", 0.0), "pose_total_s": timings["total_s"],
+                       "render_s": render_s}
+        solve_total += timings["total_s"]
+        render_total += render_s
+    pose.reset_pose(skin)
+    t = time.perf_counter()
+    preview.write_png_rgb(preview.labelled_grid(cells, columns=3), path)
+    stages["pose"] = solve_total
+    stages["render_poses"] = render_total
+    stages["write_poses"] = time.perf_counter() - t
+    return out
+
+
+class PoseSession:
+    """The `pose` command's head. With a .blend, the file is opened first (its muscles' names are the parameters);
+    otherwise the parameters are the default set's and the generic head is built only once they are checked.
+    A context manager: it registers the add-on when this process has not, and unregisters it at the end."""
+
+    def __init__(self, head_path=None):
+        self.head_path = head_path
+        self.skin = None
+        self.stages = {}
+        self._registered_here = False
+
+    def __enter__(self):
+        self._registered_here = _ensure_registered()
+        if self.head_path is not None:
+            from ..core.errors import MimeticError
+
+            t = time.perf_counter()
+            try:
+                bpy.ops.wm.open_mainfile(filepath=self.head_path)
+            except RuntimeError as e:
+                raise MimeticError(f"{self.head_path}: Blender cannot open it ({str(e).strip().splitlines()[-1]})") \
+                    from None
+            skins = sorted((o for o in bpy.data.objects if o.mimetic.role == "SKIN"), key=lambda o: o.name)
+            if not skins:
+                raise MimeticError(f"{self.head_path}: the file has no Mimetic head (no object with the role Skin)")
+            if len(skins) > 1:
+                raise MimeticError(f"{self.head_path}: the file has {len(skins)} Mimetic heads "
+                                   f"({', '.join(o.name for o in skins)}); pose takes a file with one")
+            self.skin = skins[0]
+            self.stages["head"] = time.perf_counter() - t
+        return self
+
+    def __exit__(self, *exc):
+        if self._registered_here:
+            from .. import unregister
+            unregister()
+        return False
+
+    def parameter_names(self):
+        from ..core.muscles import load_muscle_set
+        from .muscles import muscle_objects, read_muscles
+
+        if self.skin is not None and muscle_objects(self.skin):
+            return read_muscles(self.skin).parameter_names()
+        return load_muscle_set().parameter_names()
+
+    def pose(self, muscles, jaw_rotation, jaw_translation, out, png=None):
+        """Pose and write OUT.blend (and the PNG). Returns the report (stages_s, parameters, files)."""
+        from . import pose, preview
+        from .muscles import build_muscles, muscle_objects
+        from .scene import head_root_of, write_head
+
+        stages = self.stages
+        if self.skin is None:
+            from ..core import generic_head
+
+            t = time.perf_counter()
+            bpy.ops.wm.read_homefile(use_empty=True)
+            head = generic_head.build_generic_head()
+            self.skin = head_root_of(write_head(head, scene=bpy.context.scene))
+            stages["head"] = time.perf_counter() - t
+        skin = self.skin
+        t = time.perf_counter()
+        if not muscle_objects(skin):
+            build_muscles(skin)
+        stages["muscles"] = time.perf_counter() - t
+        pose.set_pose(skin, muscles, jaw_rotation, jaw_translation)
+        timings = pose.apply_pose(skin)
+        stages["build_engine"] = timings.get("build_engine_s", 0.0)
+        stages["solve"] = timings.get("solve_s", 0.0)
+        t = time.perf_counter()
+        bpy.ops.wm.save_as_mainfile(filepath=out, check_existing=False)
+        stages["save"] = time.perf_counter() - t
+        if png is not None:
+            # After the save: the studio (camera, light, world) is for the picture, not part of the posed head's file.
+            t = time.perf_counter()
+            scene = bpy.context.scene
+            points = preview.framing_points(skin)
+            camera = preview.setup_studio(scene, points, name=skin.mimetic.head_name or skin.name)
+            images = preview.render_views(scene, camera, points)
+            preview.write_png(preview.side_by_side(images.values()), png)
+            stages["render"] = time.perf_counter() - t
+        return {"stages_s": stages, "muscles": muscles, "jaw_rotation_rad": jaw_rotation,
+                "jaw_translation_m": jaw_translation, "files": {"blend": out, "png": png}}

@@ -166,14 +166,21 @@ def to_display(linear):
     return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(np.maximum(x, 0), 1 / 2.4) - 0.055)
 
 
-def render_views(scene, camera, points, views=VIEWS, timings=None):
-    """Render each view with `camera` reframed on `points` ((n, 3) world); returns {name: (H, W, 4) float32 display-referred RGBA,
-    rows bottom to top} and leaves the camera at the first view. timings: a dict to receive seconds per view."""
+def render_views(scene, camera, points, views=VIEWS, timings=None, size=None, fill=FILL):
+    """Render each view with `camera` reframed on `points` ((n, 3) world); returns {name: (H, W, 4) float32
+    display-referred RGBA, rows bottom to top} and leaves the camera at the first view. timings: a dict to receive
+    seconds per view. size: (width, height) pixels for these renders (default: the scene's), restored afterwards;
+    fill: share of the frame the points span."""
     images = {}
     first = None
+    render = scene.render
+    before = (render.resolution_x, render.resolution_y)
+    if size is not None:
+        render.resolution_x, render.resolution_y = size
+    aspect = render.resolution_x / render.resolution_y
     with tempfile.TemporaryDirectory(prefix="mimetic_render_") as tmp:
         for name, (az, el) in views.items():
-            M = Matrix(frame(points, az, el).tolist())
+            M = Matrix(frame(points, az, el, fill=fill, aspect=aspect).tolist())
             first = first or M
             camera.matrix_world = M
             path = os.path.join(tmp, f"{name}.png")
@@ -184,6 +191,7 @@ def render_views(scene, camera, points, views=VIEWS, timings=None):
             if timings is not None:
                 timings[name] = time.perf_counter() - t
     camera.matrix_world = first
+    render.resolution_x, render.resolution_y = before
     return images
 
 
@@ -210,6 +218,62 @@ def write_png(rgba, path):
         img.save()
     finally:
         bpy.data.images.remove(img)
+
+
+def mouth_points(skin, radius=0.075):
+    """(n, 3) world positions of the rest skin within `radius` (m, head-sized: scaled by the skull affine) of the
+    mouth — the midpoint of the upper_lip and lower_lip landmarks, else of the skin's lowest front vertices: what a
+    close-up of an expression frames (nose to chin, cheek to cheek; from the side, lips to jaw angle)."""
+    from .scene import rest_skin_positions
+
+    rest = rest_skin_positions(skin)
+    lm = {item.name: item for item in skin.mimetic.landmarks}
+    faces = skin.data.polygons
+    corners = [lm[n] for n in ("upper_lip", "lower_lip") if n in lm and lm[n].face < len(faces)]
+    if corners:
+        centre = np.mean([np.asarray(c.bary) @ rest[list(faces[c.face].vertices)] for c in corners], axis=0)
+    else:
+        centre = rest[np.argsort(rest[:, 1])[:20]].mean(axis=0)
+    A = np.array(skin.mimetic.skull_to_head).reshape(4, 4)
+    r = radius * abs(np.linalg.det(A[:3, :3])) ** (1 / 3)
+    local = rest[np.linalg.norm(rest - centre, axis=1) <= r]
+    if len(local) < 4:
+        local = rest
+    M = np.array(skin.matrix_world)
+    return local @ M[:3, :3].T + M[:3, 3]
+
+
+def labelled_grid(cells, columns, title_height=56, font_scale=0.7):
+    """One uint8 RGB image (rows top to bottom) of `cells`, a list of (title, subtitle, image) with images (H, W, 4)
+    float in [0, 1], rows bottom to top, all the same size; `columns` per row, a title band above each cell."""
+    import cv2
+
+    h, w = cells[0][2].shape[:2]
+    rows = -(-len(cells) // columns)
+    band = np.array([24, 25, 28], np.uint8)
+    sheet = np.empty((rows * (h + title_height), columns * w, 3), np.uint8)
+    sheet[:] = band
+    for k, (title, subtitle, img) in enumerate(cells):
+        r, c = divmod(k, columns)
+        y0, x0 = r * (h + title_height), c * w
+        px = np.clip(img[::-1, :, :3] * 255 + 0.5, 0, 255).astype(np.uint8)
+        sheet[y0 + title_height:y0 + title_height + h, x0:x0 + w] = px
+        cv2.putText(sheet, title, (x0 + 12, y0 + 26), cv2.FONT_HERSHEY_SIMPLEX, font_scale, (240, 240, 240), 2,
+                    cv2.LINE_AA)
+        if subtitle:
+            cv2.putText(sheet, subtitle, (x0 + 12, y0 + 47), cv2.FONT_HERSHEY_SIMPLEX, font_scale * 0.62,
+                        (170, 170, 175), 1, cv2.LINE_AA)
+        if c:
+            sheet[y0:y0 + title_height + h, x0] = band    # a thin rule between cells
+    return sheet
+
+
+def write_png_rgb(rgb, path):
+    """Write a uint8 RGB image (rows top to bottom) to a PNG."""
+    import cv2
+
+    if not cv2.imwrite(path, np.ascontiguousarray(rgb[..., ::-1])):
+        raise OSError(f"could not write {path}")
 
 
 def side_by_side(images):

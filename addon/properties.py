@@ -5,15 +5,25 @@ skull-to-head affine, the TMJ axis, the eyes and the landmarks (paper §4.3: the
 frame and one affine places them). The jaw weights are the skin's vertex group `mimetic_jaw` (JAW_GROUP), where
 weight painting can edit them.
 
+Muscles (paper §4.2, §5.1) are curve objects under the skin, one per muscle, its fibres the splines; the muscle's
+parameters and its pose (contraction, protrusion) are `Object.mimetic.muscle` on that curve. The head's pose of the
+jaw and the muscle connections are on the skin. Changing a pose property poses the head (addon.pose) unless the
+skin's `auto_pose` is off.
+
 Blender stores float properties as float32: the affine, TMJ, eye centres, barycentric weights and bone landmarks
 come back from a file to float32 precision (relative 6e-8), which is far below anything the face engine resolves.
 """
 
 import bpy
-from bpy.props import (CollectionProperty, EnumProperty, FloatVectorProperty, IntProperty, PointerProperty,
-                       StringProperty)
+from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty, FloatVectorProperty,
+                       IntProperty, PointerProperty, StringProperty)
+
+from ..core import jaw
 
 JAW_GROUP = "mimetic_jaw"
+# While a head is posed, the skin's rest positions are kept in this point attribute (float32 as the positions, so
+# Reset Pose restores them bit for bit); read_head reads the rest from it. No attribute: the skin is at rest.
+REST_ATTRIBUTE = "mimetic_rest"
 
 # (identifier, label, description); the identifiers are written to files: never rename them.
 ROLE_ITEMS = (
@@ -51,6 +61,106 @@ class MIMETIC_PG_point(bpy.types.PropertyGroup):
                             unit='LENGTH')
 
 
+# Identifiers are core's own strings (core.muscles.KINDS, BONES) and are written to files: never rename them.
+MUSCLE_KIND_ITEMS = (
+    ("linear", "Linear", "Contracts toward its origin on the bone (its first control point)"),
+    ("sphincter", "Sphincter", "Contracts toward a central axis and protrudes along it (the lips)"),
+)
+BONE_ITEMS = (
+    ("cranium", "Cranium", "The skull without the mandible"),
+    ("mandible", "Mandible", "The lower jaw"),
+)
+FOLLOWS_ITEMS = (
+    ("none", "Skull", "The muscle stays with the skull"),
+    ("mandible", "Mandible", "The muscle rides on the jaw (the lower lip, muscles from the mandible)"),
+)
+# Jaw limits of the pose sliders: the engine's (core.jaw), radians of opening and metres forward.
+JAW_ROTATION_RANGE = jaw.ROTATION_RANGE
+JAW_TRANSLATION_RANGE = jaw.TRANSLATION_RANGE
+
+
+def _pose_update(self, context):
+    # The import is here, not at the top: register() must not load the engine (numba) — this runs only on a change.
+    from . import pose
+
+    pose.on_property_change(self, context)
+
+
+def _muscle_update(self, context):
+    from . import pose
+
+    pose.on_muscle_change(self, context)
+
+
+def _kind_update(self, context):
+    from . import pose
+
+    if pose.suspended():
+        return
+    # A muscle made a sphincter needs an axis: start it at the fibres' centre rather than at the head's origin.
+    if self.kind == "sphincter" and not any(self.axis_origin):
+        from .muscles import fibres_of
+
+        fibres = fibres_of(self.id_data)
+        if fibres:
+            self.axis_origin = [float(x) for x in sum(f.mean(axis=0) for f in fibres) / len(fibres)]
+    _muscle_update(self, context)
+
+
+class MIMETIC_PG_muscle(bpy.types.PropertyGroup):
+    """A muscle on its curve object (`name` is the muscle's name in the set; object names may carry .001). The
+    fibres are the curve's splines, control points in the head frame (the skin's local frame), metres. Changing a
+    parameter refreshes the muscle's ellipsoids and, on a posed head, poses it again."""
+
+    order: IntProperty(name="Order", description="Position of the muscle in its set (panels list muscles by it)",
+                       min=0)
+    kind: EnumProperty(name="Type", items=MUSCLE_KIND_ITEMS, default="linear", update=_kind_update)
+    width: FloatProperty(name="Width", description="Semi-axis of the fibre ellipsoids across the fibre, in the "
+                                                   "skin's plane", default=0.005, min=1e-4, soft_max=0.02,
+                         subtype='DISTANCE', unit='LENGTH', precision=4, update=_muscle_update)
+    thickness: FloatProperty(name="Thickness", description="Semi-axis of the fibre ellipsoids along the skin normal",
+                             default=0.002, min=1e-4, soft_max=0.01, subtype='DISTANCE', unit='LENGTH', precision=4,
+                             update=_muscle_update)
+    depth: FloatProperty(name="Depth", description="How far beneath the skin the fibres lie (Build Muscles puts "
+                                                   "them there)", default=0.004, min=1e-4, soft_max=0.02,
+                         subtype='DISTANCE', unit='LENGTH', precision=4, update=_muscle_update)
+    max_contraction: FloatProperty(name="Max Contraction",
+                                   description="Share of its length a linear fibre loses at full contraction; share "
+                                               "of the distance to the axis a sphincter loses",
+                                   default=0.3, min=0.01, max=0.95, subtype='FACTOR', update=_muscle_update)
+    origin_bone: EnumProperty(name="Origin Bone", description="Bone a linear muscle's first control point sits on",
+                              items=BONE_ITEMS, default="cranium", update=_muscle_update)
+    follows: EnumProperty(name="Follows", items=FOLLOWS_ITEMS, default="none", update=_muscle_update)
+    axis_origin: FloatVectorProperty(name="Axis Origin", description="A point of the sphincter's central axis, head "
+                                                                     "frame", size=3, subtype='TRANSLATION',
+                                     unit='LENGTH', update=_muscle_update)
+    axis_direction: FloatVectorProperty(name="Axis Direction", description="Direction of the central axis, toward the "
+                                                                           "front (protrusion moves along it)",
+                                        size=3, subtype='DIRECTION', default=(0.0, -1.0, 0.0),
+                                        update=_muscle_update)
+    max_protrusion: FloatProperty(name="Max Protrusion", description="Travel along the axis at protrusion 1 (inner "
+                                                                     "fibre)", default=0.009, min=1e-4, soft_max=0.03,
+                                  subtype='DISTANCE', unit='LENGTH', precision=4, update=_muscle_update)
+    protrusion_gradient: FloatVectorProperty(name="Protrusion Gradient", size=2, default=(1.0, 0.15), min=0.0,
+                                             max=1.0, update=_muscle_update,
+                                             description="Share of the protrusion the inner and the outer fibre "
+                                                         "take (linear between; paper §5.1)")
+    contraction: FloatProperty(name="Contraction", description="Pose: 0 relaxed, 1 fully contracted", default=0.0,
+                               min=0.0, max=1.0, subtype='FACTOR', update=_pose_update)
+    protrusion: FloatProperty(name="Protrusion", description="Pose (sphincters): 1 pushes the lip forward along the "
+                                                             "axis, -1 tucks it in", default=0.0, min=-1.0, max=1.0,
+                              update=_pose_update)
+
+
+class MIMETIC_PG_connection(bpy.types.PropertyGroup):
+    """Two joined control points, each written muscle:fibre:point (paper §5.1, constraint resolution)."""
+
+    a: StringProperty(name="A", description="muscle:fibre:point")
+    b: StringProperty(name="B", description="muscle:fibre:point")
+    merge: BoolProperty(name="Merge", description="The two points take the weighted average of their positions")
+    stiffness: FloatProperty(name="Stiffness", default=1.0, min=1e-6)
+
+
 class MIMETIC_PG_object(bpy.types.PropertyGroup):
     """Mimetic's data on an object. Only `role` matters on parts; the head fields are used on the skin."""
 
@@ -71,10 +181,29 @@ class MIMETIC_PG_object(bpy.types.PropertyGroup):
                                     description="Eyeball centres by side (L, R), skull frame")
     landmarks: CollectionProperty(name="Landmarks", type=MIMETIC_PG_landmark)
     bone_landmarks: CollectionProperty(name="Bone Landmarks", type=MIMETIC_PG_point)
+    # Muscles (on the skin: the head's; on a muscle curve: `muscle`).
+    muscle: PointerProperty(type=MIMETIC_PG_muscle, name="Muscle")
+    muscles_collection: PointerProperty(type=bpy.types.Collection, name="Muscles",
+                                        description="The collection holding this head's muscle objects")
+    muscles_source: StringProperty(name="Muscle File", description="The muscle data file the muscles were built from",
+                                   subtype='FILE_PATH')
+    muscle_connections: CollectionProperty(name="Muscle Connections", type=MIMETIC_PG_connection)
+    jaw_rotation: FloatProperty(name="Jaw Rotation", description="Pose: opening of the jaw about the TMJ axis",
+                                default=0.0, min=JAW_ROTATION_RANGE[0], max=JAW_ROTATION_RANGE[1], subtype='ANGLE',
+                                update=_pose_update)
+    jaw_translation: FloatProperty(name="Jaw Translation", description="Pose: horizontal slide of the jaw, forward "
+                                                                       "positive", default=0.0,
+                                   min=JAW_TRANSLATION_RANGE[0], max=JAW_TRANSLATION_RANGE[1], subtype='DISTANCE',
+                                   unit='LENGTH', precision=4, update=_pose_update)
+    auto_pose: BoolProperty(name="Auto Pose", default=True,
+                            description="Pose the head as soon as a contraction, protrusion or the jaw changes (off: "
+                                        "use the Pose button)")
+    pose_error: StringProperty(name="Pose Error", description="Why the last automatic pose failed (empty: it did "
+                                                              "not)")
 
 
 # Dependencies first: a PropertyGroup must be registered before a property that points at it.
-CLASSES = (MIMETIC_PG_landmark, MIMETIC_PG_point, MIMETIC_PG_object)
+CLASSES = (MIMETIC_PG_landmark, MIMETIC_PG_point, MIMETIC_PG_muscle, MIMETIC_PG_connection, MIMETIC_PG_object)
 
 
 def register_properties():

@@ -17,9 +17,10 @@ share it) and get the affine's uniform scale as their object scale.
 
 Rest frames are a function of the head data alone (affine, TMJ, eye centres), and `read_head` recomputes them from
 that data: it ignores the objects' current transforms, so a head read while the jaw is open or the eyes look aside is
-the head at rest. The transform channels are the pose: the mandible's rest frame lives in its matrix_parent_inverse,
-so `rotation_euler.x` is exactly the opening angle about the TMJ axis and zero channels are the rest; an eye's
-channels are its location and scale, and its rotation (the gaze) is zero at rest.
+the head at rest; a posed skin keeps its rest positions in a point attribute (properties.REST_ATTRIBUTE), which
+reading prefers to the posed positions. The transform channels are the pose: the mandible's rest frame lives in its
+matrix_parent_inverse, so `rotation_euler.x` is exactly the opening angle about the TMJ axis and zero channels are
+the rest; an eye's channels are its location and scale, and its rotation (the gaze) is zero at rest.
 """
 
 import numpy as np
@@ -30,7 +31,7 @@ from mathutils import Matrix
 from ..core.errors import MimeticError
 from ..core.head import EYE_SIDES, PART_ROLES, Head, Landmark
 from ..core.mesh import TriMesh
-from .properties import EYE_COLOUR_ITEMS, JAW_GROUP
+from .properties import EYE_COLOUR_ITEMS, JAW_GROUP, REST_ATTRIBUTE
 
 # core part name -> Blender role; the eyes by side.
 PART_ROLE = {"cranium": "CRANIUM", "mandible": "MANDIBLE", "teeth_upper": "TEETH_UPPER", "teeth_lower": "TEETH_LOWER",
@@ -398,6 +399,7 @@ def read_head(obj):
         raise MimeticError(f"head '{skin.name}': its skull affine or TMJ axis is invalid ({e})") from None
 
     v, f, uv = _read_mesh(skin, "skin")
+    v = rest_skin_positions(skin, v)
     skin_mesh = TriMesh(v, f, "skin", uv)
     landmarks = {}
     for item in p.landmarks:
@@ -422,6 +424,21 @@ def read_head(obj):
             if EYE_ROLE[s] in p.parts and s not in eye_centers:
                 raise MimeticError(f"head '{skin.name}': it has a {s} eye but no {s} eye centre")
     return head
+
+
+def rest_skin_positions(skin, positions=None):
+    """(n, 3) float64 rest positions of the skin, head frame: those kept in REST_ATTRIBUTE while the head is posed
+    (addon.pose), else the mesh's own positions (or `positions`, already read)."""
+    attr = skin.data.attributes.get(REST_ATTRIBUTE)
+    if attr is not None and attr.domain == 'POINT' and attr.data_type == 'FLOAT_VECTOR':
+        co = np.empty(3 * len(attr.data), np.float32)
+        attr.data.foreach_get("vector", co)
+        return co.reshape(-1, 3).astype(np.float64)
+    if positions is not None:
+        return positions
+    co = np.empty(3 * len(skin.data.vertices), np.float32)
+    skin.data.vertices.foreach_get("co", co)
+    return co.reshape(-1, 3).astype(np.float64)
 
 
 def _read_jaw_weights(skin):

@@ -1,4 +1,4 @@
-"""The sidebar tab "Mimetic": the active head at a glance."""
+"""The sidebar tab "Mimetic": the active head at a glance, its muscles and pose, and the muscle editor."""
 
 import bpy
 
@@ -40,4 +40,109 @@ class MIMETIC_PT_head(bpy.types.Panel):
         layout.label(text=f"Eye colour: {p.eye_colour.capitalize()}")
 
 
-CLASSES = (MIMETIC_PT_head,)
+def _label(name):
+    """zygomaticus_major_L -> Zygomaticus Major L (the parameter name stays in the tooltip's Python path)."""
+    return name.replace("_", " ").title()
+
+
+class MIMETIC_PT_muscles(bpy.types.Panel):
+    """The head's muscles and jaw as pose sliders (paper §5.1 parameters), and the buttons that build and pose."""
+
+    bl_idname = "MIMETIC_PT_muscles"
+    bl_label = "Muscles"
+    bl_space_type = 'VIEW_3D'
+    bl_region_type = 'UI'
+    bl_category = "Mimetic"
+
+    @classmethod
+    def poll(cls, context):
+        return head_root(context.active_object) is not None
+
+    def draw(self, context):
+        from ..addon.muscles import muscle_objects
+
+        layout = self.layout
+        skin = head_root(context.active_object)
+        p = skin.mimetic
+        muscles = muscle_objects(skin)
+        layout.operator("mimetic.build_muscles", text="Rebuild Muscles" if muscles else "Build Muscles",
+                        icon='FORCE_LENNARDJONES')
+        if not muscles:
+            layout.label(text="No muscles yet", icon='INFO')
+            return
+        col = layout.column(align=True)
+        col.label(text="Jaw")
+        col.prop(p, "jaw_rotation", text="Opening", slider=True)
+        col.prop(p, "jaw_translation", text="Forward", slider=True)
+        col = layout.column(align=True)
+        col.label(text="Contraction")
+        for obj in muscles:
+            col.prop(obj.mimetic.muscle, "contraction", text=_label(obj.mimetic.muscle.name), slider=True)
+        sphincters = [o for o in muscles if o.mimetic.muscle.kind == "sphincter"]
+        if sphincters:
+            col = layout.column(align=True)
+            col.label(text="Protrusion")
+            for obj in sphincters:
+                col.prop(obj.mimetic.muscle, "protrusion", text=_label(obj.mimetic.muscle.name), slider=True)
+        row = layout.row(align=True)
+        row.prop(p, "auto_pose", text="Auto")
+        row.operator("mimetic.pose_head", icon='PLAY')
+        row.operator("mimetic.reset_pose", icon='LOOP_BACK')
+        if p.pose_error:
+            layout.label(text=p.pose_error, icon='ERROR')
+        layout.prop(skin, "display_type", text="Skin")
+
+
+class MIMETIC_PT_muscle_editor(bpy.types.Panel):
+    """The active muscle: its type and parameters, its fibres, mirroring onto its twin."""
+
+    bl_idname = "MIMETIC_PT_muscle_editor"
+    bl_label = "Muscle Editor"
+    bl_space_type = 'VIEW_3D'
+    bl_region_type = 'UI'
+    bl_category = "Mimetic"
+
+    @classmethod
+    def poll(cls, context):
+        from ..addon.muscles import is_muscle
+
+        return is_muscle(context.active_object)
+
+    def draw(self, context):
+        from ..addon.muscles import active_fibre, twin_name
+
+        layout = self.layout
+        obj = context.active_object
+        m = obj.mimetic.muscle
+        layout.label(text=_label(m.name), icon='FORCE_LENNARDJONES')
+        layout.prop(m, "kind")
+        col = layout.column(align=True)
+        col.prop(m, "width")
+        col.prop(m, "thickness")
+        col.prop(m, "depth")
+        col.prop(m, "max_contraction", slider=True)
+        layout.prop(m, "follows")
+        if m.kind == "linear":
+            layout.prop(m, "origin_bone")
+        else:
+            col = layout.column(align=True)
+            col.prop(m, "axis_origin")
+            col.prop(m, "axis_direction")
+            col.prop(m, "max_protrusion")
+            col.prop(m, "protrusion_gradient")
+        splines = obj.data.splines
+        active = active_fibre(obj)
+        layout.label(text=f"Fibres: {len(splines)}" + (f" (active: {active})" if active is not None else ""),
+                     icon='CURVE_PATH')
+        row = layout.row(align=True)
+        row.operator("object.editmode_toggle", text="Edit Fibres" if obj.mode != 'EDIT' else "Done",
+                     icon='EDITMODE_HLT')
+        row = layout.row(align=True)
+        row.operator("mimetic.add_fibre", icon='ADD')
+        row.operator("mimetic.delete_fibre", icon='REMOVE')
+        twin = twin_name(m.name)
+        if twin:
+            layout.operator("mimetic.mirror_muscle", text=f"Mirror onto {_label(twin)}", icon='MOD_MIRROR')
+
+
+CLASSES = (MIMETIC_PT_head, MIMETIC_PT_muscles, MIMETIC_PT_muscle_editor)
