@@ -133,9 +133,9 @@ class Engine:
         self._near_mandible = (net.bone == MANDIBLE) | (net.bone == DEEP)
         self._walled = net.simulated & (net.gap > NO_WALL_GAP)
         self._has_bones = "cranium" in head.parts or "mandible" in head.parts
-        self._bones = {}
-        self._grown = {}
-        self._pushed_cache = None      # needed-node mask -> grown region (the same muscles come on again and again)
+        self._bones = {}                # role -> (vertices head frame, faces, BVH, vertex normals), built on demand
+        self._grown = {}                # needed-node mask -> grown region (the same muscles come on again and again)
+        self._pushed_cache = None       # (rotation, translation, nodes, walls, normals) found for a jaw pose
         self._active = np.zeros(0, np.int64)
         self._mask = np.zeros(net.n, bool)
         self._system = None
@@ -429,6 +429,7 @@ class Engine:
         return n, offset
 
     def _push_params(self):
+        self._ensure_compiled()
         a = self._active
         s = self._system
         s.set_pulls(*self._pulls(a))
@@ -515,6 +516,8 @@ class Engine:
         self._mask[:] = False
         self._x = self.network.rest.copy()
         self._v[:] = 0.0
+        self._pushed_cache = None
+        self.guard.release()
         self.time = 0.0
         self.set_params()
 

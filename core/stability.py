@@ -164,6 +164,10 @@ class Guard:
         self.cg_tol = float(cg_tol)
         self.fallbacks = []  # messages, one per fallback
 
+    def release(self):
+        """Forget a recent fallback: the next frame tries the chosen method again."""
+        self._hold = 0
+
     def substeps(self, system, method, dt, bound=None):
         """(count, h) for a frame of dt seconds."""
         if not self.auto_substep:

@@ -89,6 +89,8 @@ def test_frozen_nodes_are_a_small_fraction_and_change_little(head, net, drive):
     lean.set_params({})
     assert lean.stats.active_nodes == 0
     assert np.abs(lean.positions - head.skin.vertices).max() < 1e-5
+    full.reset()
+    assert np.array_equal(full.positions, head.skin.vertices) and full.time == 0.0
 
 
 def test_mirror_symmetric_pulls_give_mirror_symmetric_displacements(head, net, drive):
@@ -191,3 +193,19 @@ def test_the_drive_gets_the_mandible_and_bad_drives_raise(head, net, drive):
         Engine(head, drive, network=net).step(-0.1)
     with pytest.raises(MimeticError, match="jaw_rotation"):
         Engine(head, drive, network=net).set_params(jaw_rotation=2.0)
+
+
+def test_a_worker_thread_gets_the_same_result(head, net, drive):
+    # The kernels release the GIL (nogil) so that a worker thread can run the engine (paper §5.3's simulation
+    # thread); the result must not depend on which thread ran it.
+    from concurrent.futures import ThreadPoolExecutor
+
+    def run():
+        e = Engine(head, drive, network=net)
+        e.set_params({"smile_L": 1.0}, jaw_rotation=0.1)
+        return e.advance(0.1)
+
+    here = run()
+    with ThreadPoolExecutor(1) as pool:
+        there = pool.submit(run).result()
+    assert np.array_equal(here, there)
