@@ -74,15 +74,22 @@ def fit_to_head(mset, head):
 
 @dataclass
 class _Links:
-    """The skin nodes one muscle pulls: node (k,), fibre (k,), segment (k,), t (k,) along the segment,
-    offset (k, 3) from the segment point in the head frame (rest), weight (k,)."""
+    """The skin nodes one muscle pulls, as (node, segment) pairs: node (k,), fibre (k,), segment (k,), t (k,) along
+    the segment, offset (k, 3) from the segment point in the head frame (rest), share (k,) of the node's motion
+    taken from this segment (a node's shares sum to 1), strength (k,) the node's link weight in [0, 1] (its largest
+    segment weight). Blending every segment in reach, rather than picking the nearest, keeps mirror-symmetric
+    muscles and skins symmetric when a node lies equally near two segments."""
 
     node: np.ndarray
     fibre: np.ndarray
     segment: np.ndarray
     t: np.ndarray
     offset: np.ndarray
-    weight: np.ndarray
+    share: np.ndarray
+    strength: np.ndarray
+
+    def nodes(self):
+        return np.unique(self.node)
 
 
 def _segment_frames(p0, p1, normal_hint):
@@ -102,9 +109,7 @@ def link_skin(fitted, head, min_weight=0.02):
     x = skin.vertices
     links = {}
     for m in fitted.muscles:
-        best_w = np.zeros(len(x))
-        best = np.full((len(x), 2), -1, int)
-        best_t = np.zeros(len(x))
+        rows = []
         for fi, f in enumerate(m.fibres):
             p0, p1 = f[:-1], f[1:]
             mid = 0.5 * (p0 + p1)
@@ -119,18 +124,20 @@ def link_skin(fitted, head, min_weight=0.02):
                 local = np.stack([rel @ u[j], rel @ e1[j], rel @ e2[j]], axis=1) / radii[j]
                 e = np.linalg.norm(local, axis=1)
                 w = np.where(e < 1.0, (1.0 - e * e) ** 2, 0.0)
-                better = w > best_w
-                best_w[better] = w[better]
-                best[better] = (fi, j)
+                sel = np.nonzero(w >= min_weight)[0]
                 seg = p1[j] - p0[j]
-                best_t[better] = np.clip(((x[better] - p0[j]) @ seg) / (seg @ seg), 0.0, 1.0)
-        sel = np.nonzero(best_w >= min_weight)[0]
-        fib, seg = best[sel, 0], best[sel, 1]
-        foot = np.array([m.fibres[a][b] for a, b in zip(fib, seg)]).reshape(-1, 3)
-        nxt = np.array([m.fibres[a][b + 1] for a, b in zip(fib, seg)]).reshape(-1, 3)
-        t = best_t[sel]
-        offset = x[sel] - (foot + t[:, None] * (nxt - foot)) if len(sel) else np.zeros((0, 3))
-        links[m.name] = _Links(sel, fib, seg, t, offset, best_w[sel])
+                t = np.clip(((x[sel] - p0[j]) @ seg) / (seg @ seg), 0.0, 1.0)
+                offset = x[sel] - (p0[j] + t[:, None] * seg)
+                rows.append((sel, np.full(len(sel), fi), np.full(len(sel), j), t, offset, w[sel]))
+        node = np.concatenate([r[0] for r in rows]).astype(int)
+        w = np.concatenate([r[5] for r in rows])
+        total = np.bincount(node, weights=w, minlength=len(x))
+        strongest = np.zeros(len(x))
+        np.maximum.at(strongest, node, w)
+        links[m.name] = _Links(node, np.concatenate([r[1] for r in rows]).astype(int),
+                               np.concatenate([r[2] for r in rows]).astype(int), np.concatenate([r[3] for r in rows]),
+                               np.concatenate([r[4] for r in rows]).reshape(-1, 3), w / total[node],
+                               strongest[node])
     return links
 
 
@@ -168,10 +175,16 @@ class MuscleDrive:
         self.parameter_names = fitted.parameter_names()
 
     def muscle_reach(self, params):
-        """(n_skin,) bool: nodes pulled by the muscles active in params (used to freeze the rest)."""
+        """(n_skin,) bool: nodes pulled by the muscles active in params, or merged with active ones (used to freeze
+        the rest)."""
         reach = np.zeros(len(self.rest_positions), bool)
+        if not any(_active(m, params) for m in self.fitted.muscles):
+            return reach
+        posed = pose_muscles(self.fitted, params)
+        rest = pose_muscles(self.fitted, {})
         for m in self.fitted.muscles:
-            if _active(m, params):
+            if _active(m, params) or any(not np.array_equal(a, b)
+                                         for a, b in zip(posed.fibres[m.name], rest.fibres[m.name])):
                 reach[self.links[m.name].node] = True
         return reach
 
@@ -185,11 +198,14 @@ class MuscleDrive:
             x = (1 - w) * x + w * (x @ mandible[:3, :3].T + mandible[:3, 3])
         targets = x.copy()
         weights = np.zeros(len(self.node_index))
-        active = [m for m in self.fitted.muscles if _active(m, params)]
-        if not active:
+        if not any(_active(m, params) for m in self.fitted.muscles):
             return targets, weights
         posed = pose_muscles(self.fitted, params, mandible=mandible)
         rest = pose_muscles(self.fitted, {}, mandible=mandible)
+        # A relaxed muscle merged with an active one is carried along by the constraint resolution (paper §5.1):
+        # the skin over it follows too.
+        active = [m for m in self.fitted.muscles if _active(m, params) or any(
+            not np.array_equal(a, b) for a, b in zip(posed.fibres[m.name], rest.fibres[m.name]))]
         for m in active:
             L = self.links[m.name]
             if not len(L.node):
@@ -212,8 +228,9 @@ class MuscleDrive:
             moved = q0 + L.t[:, None] * (q1 - q0) + bulge[:, None] * np.einsum("kij,kj->ki", R, offset)
             before = p0 + L.t[:, None] * (p1 - p0) + offset
             slot = self._slot[L.node]
-            np.add.at(targets, slot, L.weight[:, None] * (moved - before))
-            np.add.at(weights, slot, L.weight)
+            gain = L.share * L.strength
+            np.add.at(targets, slot, gain[:, None] * (moved - before))
+            np.add.at(weights, slot, gain)
         return targets, np.minimum(weights, 1.0)
 
 

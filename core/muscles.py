@@ -326,13 +326,16 @@ def connection_diameter(connections):
 
 
 def relax_connections(points, connections, rest, pinned, iterations, step=1.0, mobility=None):
-    """Distribute the distortion of connection springs (paper §5.1): each iteration visits every spring and moves
-    its two ends toward the rest length, in proportion to the spring's stiffness relative to a unit tissue
-    stiffness (Gauss-Seidel, as position-based distance constraints). points: dict key -> (3,) (a modified copy is
-    returned); rest: dict connection index -> rest length (metres); pinned: set of keys that do not move;
-    mobility: optional dict key -> relative ease of moving (default 1): the correction is shared in proportion."""
+    """Distribute the distortion of connection springs (paper §5.1): each iteration computes every spring's
+    correction toward its rest length from the same positions (Jacobi), shares it between the two ends by their
+    mobility, and moves each point by the mean of its corrections. Simultaneous updates keep mirror-symmetric
+    inputs mirror-symmetric, whatever the order of the connections.
+
+    points: dict key -> (3,) (a modified copy is returned); rest: dict connection index -> rest length (metres);
+    pinned: set of keys that do not move; mobility: optional dict key -> relative ease of moving (default 1)."""
     p = {k: v.copy() for k, v in points.items()}
     for _ in range(iterations):
+        moves = {}
         for i, c in enumerate(connections):
             d = p[c.b] - p[c.a]
             L = np.linalg.norm(d)
@@ -341,16 +344,15 @@ def relax_connections(points, connections, rest, pinned, iterations, step=1.0, m
             fa, fb = c.a not in pinned, c.b not in pinned
             if not (fa or fb):
                 continue
+            ma = (1.0 if mobility is None else mobility.get(c.a, 1.0)) if fa else 0.0
+            mb = (1.0 if mobility is None else mobility.get(c.b, 1.0)) if fb else 0.0
             corr = step * c.stiffness / (1.0 + c.stiffness) * 2.0 * (L - rest[i]) * d / L
-            if fa and fb:
-                ma = 1.0 if mobility is None else mobility.get(c.a, 1.0)
-                mb = 1.0 if mobility is None else mobility.get(c.b, 1.0)
-                p[c.a] = p[c.a] + (ma / (ma + mb)) * corr
-                p[c.b] = p[c.b] - (mb / (ma + mb)) * corr
-            elif fa:
-                p[c.a] = p[c.a] + corr
-            else:
-                p[c.b] = p[c.b] - corr
+            if fa:
+                moves.setdefault(c.a, []).append(ma / (ma + mb) * corr)
+            if fb:
+                moves.setdefault(c.b, []).append(-mb / (ma + mb) * corr)
+        for k, m in moves.items():
+            p[k] = p[k] + np.mean(m, axis=0)
     return p
 
 

@@ -123,10 +123,13 @@ def tube_mesh(tube, ring=24, cap_rings=4):
     nr = len(rows)
     faces = []
     for r in range(nr - 1):
+        # Quads in the second half take the other diagonal, so a tube along a mirror-symmetric path is triangulated
+        # mirror-symmetrically too (its middle ring, with an odd ring count, is its own mirror image).
+        second_half = r >= (nr - 1) / 2
         for j in range(ring):
             a0, a1 = r * ring + j, r * ring + (j + 1) % ring
             b0, b1 = a0 + ring, a1 + ring
-            faces += [(a0, b0, a1), (a1, b0, b1)]
+            faces += [(a0, b0, b1), (a0, b1, a1)] if second_half else [(a0, b0, a1), (a1, b0, b1)]
     p0, p1 = nr * ring, nr * ring + 1
     last = (nr - 1) * ring
     for j in range(ring):

@@ -39,7 +39,7 @@ class MIMETIC_OT_build_muscles(MimeticOperator):
         except MimeticError as e:
             self.report({'WARNING'}, f"built {len(curves)} muscles, but the skin could not be linked to them: {e}")
             return
-        idle = [m.name for m in fitted.muscles if len(drive.links[m.name].node) == 0]
+        idle = [m.name for m in fitted.muscles if len(drive.links[m.name].nodes()) == 0]
         self.report({'INFO'}, f"Built {len(curves)} muscles ({fibres} fibres) from {os.path.basename(path)}; "
                               f"{len(drive.node_index)} skin vertices linked")
         if idle:

@@ -86,7 +86,7 @@ def test_connection_springs_converge():
     pts[keys[-1]] = np.array([0.06, 0.0, 0.0])
     assert connection_diameter(conns) == 4
     errors = []
-    for it in (1, 2, 4, 8, 64):
+    for it in (1, 2, 4, 8, 64, 512):
         p = relax_connections(pts, conns, rest, {keys[0]}, it)
         errors.append(sum(abs(np.linalg.norm(p[c.b] - p[c.a]) - 0.01) for c in conns))
     assert all(b <= a + 1e-15 for a, b in zip(errors, errors[1:]))
@@ -172,7 +172,7 @@ def test_fitted_fibres_lie_at_depth_under_the_skin_with_origins_on_bone(head, dr
 
 def test_every_muscle_pulls_some_skin(drive):
     for name, links in drive.links.items():
-        assert len(links.node) >= 10, name
+        assert len(links.nodes()) >= 10, name
 
 
 def test_drive_is_mirror_symmetric(head, drive):

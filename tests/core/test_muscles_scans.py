@@ -36,7 +36,7 @@ def test_fibres_fit_under_the_scanned_skin(scan_drive):
 def test_every_muscle_links_skin_and_moves_it(scan_drive):
     head, drive = scan_drive
     for name, links in drive.links.items():
-        assert len(links.node) >= 5, name
+        assert len(links.nodes()) >= 5, name
     v = head.skin.vertices[drive.node_index]
     t, w = drive.targets({"zygomaticus_major_L": 1.0, "zygomaticus_major_R": 1.0})
     moved = np.linalg.norm(t - v, axis=1)[w > 0.2]
