@@ -174,6 +174,15 @@ class MuscleDrive:
         self._slot[self.node_index] = np.arange(len(self.node_index))
         self.parameter_names = fitted.parameter_names()
 
+    def _rest_pose(self, mandible):
+        """The relaxed muscles for a jaw transform, cached: speech changes the parameters every frame, the jaw far
+        less often, and the relaxed pose depends on the jaw alone."""
+        key = None if mandible is None else np.asarray(mandible, float).tobytes()
+        if getattr(self, "_rest_key", 0) != key:
+            self._rest_key = key
+            self._rest = pose_muscles(self.fitted, {}, mandible=mandible)
+        return self._rest
+
     def muscle_reach(self, params):
         """(n_skin,) bool: nodes pulled by the muscles active in params, or merged with active ones (used to freeze
         the rest)."""
@@ -181,7 +190,7 @@ class MuscleDrive:
         if not any(_active(m, params) for m in self.fitted.muscles):
             return reach
         posed = pose_muscles(self.fitted, params)
-        rest = pose_muscles(self.fitted, {})
+        rest = self._rest_pose(None)
         for m in self.fitted.muscles:
             if _active(m, params) or any(not np.array_equal(a, b)
                                          for a, b in zip(posed.fibres[m.name], rest.fibres[m.name])):
@@ -201,7 +210,7 @@ class MuscleDrive:
         if not any(_active(m, params) for m in self.fitted.muscles):
             return targets, weights
         posed = pose_muscles(self.fitted, params, mandible=mandible)
-        rest = pose_muscles(self.fitted, {}, mandible=mandible)
+        rest = self._rest_pose(mandible)
         # A relaxed muscle merged with an active one is carried along by the constraint resolution (paper §5.1):
         # the skin over it follows too.
         active = [m for m in self.fitted.muscles if _active(m, params) or any(
