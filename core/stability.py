@@ -17,6 +17,16 @@ every eigenvalue lies within Σ_j ‖(M⁻¹K)_ij‖ of the spectrum of the diag
     ω_max² <= max_i (Σ_springs∋i k (1 + w_ij) + kt_i + km_i) / m_i,
 with w_ij = 1 for M⁻¹K, or w_ij = √(m_i/m_j) for the similar matrix M^-½ K M^-½ — both bounds hold; the smaller is
 used. On a uniform chain the first is 4k/m, exact. power_iteration_omega gives the actual ω_max for comparison.
+
+ω_max bound, Collatz–Wielandt (tighter where light and heavy nodes meet). Since every spring block satisfies
+0 <= B ⊗ (I - H) (B = [[1, -1], [-1, 1]], H = nnᵀ + g(I - nnᵀ) <= I for g <= 1), K <= (L_k + D) ⊗ I with L_k the
+k-weighted graph Laplacian and D the tissue and pull stiffnesses; and xᵀ(L_k + D)x <= |x|ᵀ(Q_k + D)|x| with Q_k the
+signless Laplacian (off-diagonal +k). So ω_max² <= ρ(M⁻¹(Q_k + D)), a non-negative matrix, and for ANY positive
+vector u (Collatz–Wielandt; Horn & Johnson 8.1.26)
+    ρ <= max_i (M⁻¹(Q_k + D) u)_i / u_i.
+u = 1 gives the plain Gershgorin row above; u near the Perron vector gives nearly ρ itself. The vector is found once
+per system by power iteration (it need not be exact: any positive u gives a valid bound) and reused as the pulls
+change; the bound is then one sparse product.
 """
 
 import math
@@ -65,6 +75,48 @@ def gershgorin_omega(system):
     return float(math.sqrt(max(0.0, min(np.max((plain + diag) / m), np.max((scaled + diag) / m)))))
 
 
+def _signless_product(system, u, diag):
+    """(M⁻¹(Q_k + D) u), (n_free,) float64, for the free nodes (a fixed neighbour adds only to the diagonal)."""
+    n = system.n_free
+    prep = getattr(system, "_signless", None)
+    if prep is None:
+        i, j = system.springs[:, 0], system.springs[:, 1]
+        k = system.stiffness
+        free_j = j < n
+        row = np.bincount(i, weights=k, minlength=n) + np.bincount(j[free_j], weights=k[free_j], minlength=n)
+        prep = system._signless = (row[:n], i[free_j], j[free_j], k[free_j])
+    row, fi, fj, fk = prep
+    out = (row + diag) * u
+    out += np.bincount(fi, weights=fk * u[fj], minlength=n) + np.bincount(fj, weights=fk * u[fi], minlength=n)
+    return out / system.mass
+
+
+def collatz_omega(system, iterations=80):
+    """Upper bound of the network's largest angular frequency (rad/s) at any spring lengths >= L0/2, by the
+    Collatz–Wielandt formula with a near-Perron vector (module docstring). Rigorous for whatever vector is cached."""
+    n = system.n_free
+    if n == 0:
+        return 0.0
+    diag = system.tissue_stiffness + system.pull_stiffness
+    u = getattr(system, "_perron", None)
+    if u is None:
+        u = np.ones(n)
+        for _ in range(iterations):
+            w = _signless_product(system, u, diag)
+            top = w.max()
+            if not top > 0:
+                break
+            # A floor keeps u strictly positive (nodes with nothing attached) so that the ratio stays defined.
+            u = np.maximum(w / top, 1e-12)
+        system._perron = u
+    return float(math.sqrt(max(0.0, np.max(_signless_product(system, u, diag) / u))))
+
+
+def omega_bound(system):
+    """The tightest rigorous ω_max bound (rad/s) at hand: the smaller of the Gershgorin and Collatz–Wielandt ones."""
+    return min(gershgorin_omega(system), collatz_omega(system))
+
+
 def power_iteration_omega(system, x, iterations=200, seed=0):
     """The largest angular frequency (rad/s) of the network linearised at state vector x, by power iteration on
     M^-½ K M^-½ (it approaches ω_max from below; a check on gershgorin_omega)."""
@@ -109,9 +161,9 @@ def step_limit(method, omega, alpha=0.0, beta=0.0):
 
 
 def network_step_limit(system, method):
-    """The guard's step bound (s) for `method` on `system`: step_limit at the Gershgorin ω_max (rigorous, since every
-    limit shrinks as ω grows)."""
-    return step_limit(method, gershgorin_omega(system), system.alpha, system.beta)
+    """The guard's step bound (s) for `method` on `system`: step_limit at the ω_max bound (rigorous, since every limit
+    shrinks as ω grows)."""
+    return step_limit(method, omega_bound(system), system.alpha, system.beta)
 
 
 @dataclass

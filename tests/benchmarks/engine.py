@@ -236,6 +236,20 @@ def accuracy(head, network):
              "wall_s": ref_wall, "real_time_factor": 1.0 / ref_wall, "substeps": None, "fallbacks": 0,
              "check_rms_mm": float(np.sqrt(np.mean(np.sum((check - ref) ** 2, axis=2))) * 1e3),
              "check_max_mm": float(np.linalg.norm(check - ref, axis=2).max() * 1e3)}]
+    # Selective mass scaling is an approximation too: the same fine reference on the unscaled network, and the
+    # default run measured against it (every approximation together).
+    raw = build_network(head, Material(mass_scaling_step=None))
+    unscaled, unscaled_wall, _ = speech_run(head, raw, "symplectic", Guard(safety=0.05))
+    default, default_wall, default_st = speech_run(head, network, "symplectic", Guard())
+    for label, x, wall, st in (("reference on the scaled network vs unscaled", ref, ref_wall, None),
+                               ("symplectic default vs unscaled reference", default, default_wall, default_st)):
+        err = np.linalg.norm(x - unscaled, axis=2)
+        rows.append({"method": label, "step": "0.05 bound" if st is None else "0.95 bound (default)",
+                     "step_s": None if st is None else st.h_s, "rms_mm": float(np.sqrt(np.mean(err ** 2)) * 1e3),
+                     "max_mm": float(err.max() * 1e3), "wall_s": wall, "real_time_factor": 1.0 / wall,
+                     "substeps": None if st is None else st.substeps, "fallbacks": 0 if st is None else st.fallbacks,
+                     "added_mass_share": float(network.added_mass.sum() / (network.mass.sum() - network.added_mass.sum())),
+                     "nonfinite": int((~np.isfinite(x)).sum())})
     for label, step, guard in cases:
         method, _, dt = label.partition(" ")
         x, wall, st = speech_run(head, network, method, guard, np.float32 if dt == "float32" else np.float64)

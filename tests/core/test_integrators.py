@@ -141,6 +141,34 @@ def test_gershgorin_bounds_the_exact_chain_spectrum():
     assert stability.power_iteration_omega(s, x, iterations=3000) == pytest.approx(exact, rel=1e-3)
 
 
+def test_collatz_bound_is_rigorous_and_tighter_than_gershgorin():
+    # Uniform chain: the Perron vector of the signless Laplacian gives the exact top frequency (bipartite graph).
+    n, k, m = 30, 50.0, 0.002
+    s, free = chain(n, k, m)
+    exact = 2 * math.sqrt(k / m) * math.sin(n * math.pi / (2 * (n + 1)))
+    cw = stability.collatz_omega(s, iterations=4000)
+    assert exact <= cw <= exact * 1.001
+    # An irregular network (random masses spanning 30x, random stiffnesses): the bound holds against the actual
+    # top frequency by power iteration, stays below Gershgorin, and holds for a crude vector (few iterations).
+    rng = np.random.default_rng(3)
+    pts = rng.uniform(0.0, 0.05, (60, 3))
+    d = np.linalg.norm(pts[:, None] - pts[None], axis=2)
+    pairs = np.array([(i, j) for i in range(60) for j in range(i + 1, 60) if d[i, j] < 0.017])
+    kk = rng.uniform(10.0, 400.0, len(pairs))
+    mass = 10 ** rng.uniform(-4.0, -2.5, 60)
+    s2 = System(60, np.zeros((0, 3)), pairs, kk, d[pairs[:, 0], pairs[:, 1]], mass, pts, np.full(60, 5.0),
+                np.zeros(60))
+    x, _ = s2.state(pts)
+    actual = stability.power_iteration_omega(s2, x, iterations=5000)
+    tight = stability.collatz_omega(s2)
+    gersh = stability.gershgorin_omega(s2)
+    assert actual <= tight < gersh
+    s2._perron = None
+    assert stability.collatz_omega(s2, iterations=2) >= actual
+    s2._perron = None
+    assert stability.omega_bound(s2) == pytest.approx(min(tight, gersh), rel=1e-12)
+
+
 def test_float32_and_float64_agree():
     runs = []
     for dtype in (np.float64, np.float32):
