@@ -16,7 +16,6 @@ Targets (issue 3): >= 20,000 steps/s for ~2k vertices and ~12k springs and >= 2x
 factor >= 10 at the default step; the default method within 0.1 mm RMS of the reference at >= real time.
 """
 
-import json
 import math
 import os
 import platform
@@ -33,6 +32,7 @@ from mimetic.core.engine import Engine
 from mimetic.core.jaw import ROTATION_RANGE, TRANSLATION_RANGE
 from mimetic.core.skin import Material, build_network
 from mimetic.core.stability import Guard
+from tests.benchmarks.output import finish, table
 from tests.core.drives import MOUTH, RegionDrive, mouth_drive, speech_sequence
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -376,18 +376,6 @@ def extreme(generic, scans):
     return rows
 
 
-def table(rows, columns, title):
-    lines = [title, "  ".join(f"{c:>{w}}" for c, w, _ in columns)]
-    for r in rows:
-        cells = []
-        for c, w, fmt in columns:
-            v = r.get(c)
-            text = "" if v is None else (fmt.format(v) if fmt and not isinstance(v, bool) else str(v))
-            cells.append(f"{text:>{w}}")
-        lines.append("  ".join(cells))
-    return "\n".join(lines)
-
-
 def plot(path, accuracy_rows, throughput_rows):
     """A PNG: error against wall time (log-log) per integrator, and steps/s bars per head and method."""
     import cv2
@@ -522,18 +510,7 @@ def main(args):
         "no non-finite values anywhere": all(r["nonfinite"] == 0 for r in rows + ext + acc[1:] + acc2[1:]),
         "no node inside the skull": all(r["inside_skull"] == 0 for r in ext),
     }
-    report["wall_s"] = time.perf_counter() - t_start
-    print("\ntargets:")
-    for k, v in report["targets"].items():
-        print(f"  {'yes' if v else 'NO '}  {k}")
-    print(f"\nbench wall time {report['wall_s']:.0f} s")
-    if getattr(args, "json", None):
-        with open(args.json, "w") as f:
-            json.dump(report, f, indent=2, default=float)
-        print(f"wrote {args.json}")
-    if getattr(args, "png", None):
-        plot(args.png, acc, rows)
-        print(f"wrote {args.png}")
+    finish(report, args, t_start, lambda path: plot(path, acc, rows))
     return 0
 
 
