@@ -30,14 +30,20 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(message)
 
 
-def _faces(text):
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--faces must be a whole number, got {text!r}") from None
-    if n <= 0:
-        raise argparse.ArgumentTypeError(f"--faces must be positive, got {n}")
-    return n
+def _positive(option):
+    """An argparse type: a positive whole number, named `option` in its error."""
+    def parse(text):
+        try:
+            n = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{option} must be a whole number, got {text!r}") from None
+        if n <= 0:
+            raise argparse.ArgumentTypeError(f"{option} must be positive, got {n}")
+        return n
+    return parse
+
+
+_faces = _positive("--faces")
 
 
 def build_parser():
@@ -69,6 +75,35 @@ def build_parser():
     pose.add_argument("--out", required=True, metavar="OUT.blend", help="the posed head's .blend")
     pose.add_argument("--png", metavar="OUT.png", help="also render a front and a three-quarter preview")
     pose.set_defaults(func=run_pose)
+    bake = sub.add_parser("bake-speech", help="bake a spoken line onto a head as shape keys (with its audio)",
+                          description="Bake a line onto a head: phone timings from --phonemes (TIMIT .phn, Praat "
+                                      "TextGrid, MBROLA .pho, HTK .lab, CSV, JSON) with an optional --audio WAV, or "
+                                      "--text spoken by espeak-ng (its audio is packed into the file and written "
+                                      "beside OUT.blend as OUT.wav). The generic head unless --head names a .blend "
+                                      "with one Mimetic head. Modes: exact (a key per frame), compressed (--keys K "
+                                      "from an SVD), muscles (a key per articulator parameter).")
+    source = bake.add_mutually_exclusive_group(required=True)
+    source.add_argument("--text", metavar="T", help="what the head says (espeak-ng)")
+    source.add_argument("--phonemes", metavar="FILE", help="a phone timing file")
+    bake.add_argument("--audio", metavar="WAV", help="the line's audio, with --phonemes")
+    bake.add_argument("--head", metavar="FILE.blend", help="a .blend holding one Mimetic head (default: the generic "
+                                                           "head)")
+    bake.add_argument("--mode", choices=("exact", "compressed", "muscles"), default="compressed",
+                      help="how the frames become shape keys (compressed)")
+    bake.add_argument("--keys", type=_positive("--keys"), default=16, metavar="K", help="shape keys of the compressed mode (16)")
+    bake.add_argument("--start-frame", type=int, default=1, metavar="F", help="the frame the line starts on (1)")
+    bake.add_argument("--fps", type=_positive("--fps"), metavar="N", help="scene frame rate (default: the file's, 24 for the "
+                                                               "generic head)")
+    bake.add_argument("--seed", type=int, default=0, help="seed of the blinks and head motion (0)")
+    bake.add_argument("--no-blink", action="store_true", help="no blinking")
+    bake.add_argument("--no-head-motion", action="store_true", help="no head motion")
+    bake.add_argument("--visemes", action="store_true", help="also add the 15 standard visemes as shape keys")
+    bake.add_argument("--sample-rate", type=_positive("--sample-rate"), default=16000, metavar="HZ", help="TIMIT .phn sample rate "
+                                                                                       "(16000)")
+    bake.add_argument("--tier", metavar="NAME", help="the TextGrid tier holding the phones (default: found by name)")
+    bake.add_argument("--out", required=True, metavar="OUT.blend", help="the baked head's .blend")
+    bake.add_argument("--json", metavar="REPORT", help="write the bake's report (timings, errors) as JSON")
+    bake.set_defaults(func=run_bake_speech)
     bench = sub.add_parser("bench", help="run a benchmark from a checkout's tests/benchmarks (prints tables)",
                            description="Run tests/benchmarks/NAME.py of a Mimetic checkout: it prints tables, and "
                                        "with --json/--png writes its figures and a plot. The benchmarks live in the "
@@ -103,9 +138,14 @@ def run_demo(args):
     with open(os.path.join(out, "report.json"), "w") as f:
         json.dump(report, f, indent=2)
     s = report["stages_s"]
-    print(f"mimetic: wrote {out}/demo.blend, preview.png, poses.png, report.json — build {s['build_head']:.1f} s, "
-          f"scene {s['write_scene']:.2f} s, render {s['render']:.1f} s, muscles {s['build_muscles']:.2f} s, "
-          f"save {s['save']:.2f} s, poses {s['pose']:.1f} s + render {s['render_poses']:.1f} s")
+    spoken = report.get("speech", {})
+    print(f"mimetic: wrote {out}/demo.blend, preview.png, poses.png, " + ("speech.png, " if spoken.get("baked") else "")
+          + f"report.json — build {s['build_head']:.1f} s, scene {s['write_scene']:.2f} s, render {s['render']:.1f} s, "
+          f"muscles {s['build_muscles']:.2f} s, save {s['save']:.2f} s, poses {s['pose']:.1f} s + render "
+          f"{s['render_poses']:.1f} s" + (f", speech {s['bake_speech']:.1f} s + render {s['render_speech']:.1f} s"
+                                         if spoken.get("baked") else ""))
+    if not spoken.get("baked") and spoken.get("why"):
+        print(f"mimetic: warning: no speech in the demo: {spoken['why']}", file=sys.stderr)
     return 0
 
 
@@ -204,6 +244,58 @@ def run_pose(args):
     print(f"mimetic: wrote {made} — head {s['head']:.1f} s, muscles {s['muscles']:.2f} s, engine "
           f"{s.get('build_engine', 0.0):.2f} s, static solve {s['solve']:.3f} s"
           + (f", render {s['render']:.1f} s" if png else ""))
+    return 0
+
+
+def run_bake_speech(args):
+    out = writable_file(args.out, "--out", ".blend")
+    report_path = writable_file(args.json, "--json", ".json") if args.json else None
+    if args.audio and not args.phonemes:
+        raise UsageError("--audio goes with --phonemes (espeak-ng makes the audio of --text)")
+    for option in ("head", "phonemes", "audio"):
+        value = getattr(args, option)
+        if value is not None and not os.path.isfile(value):
+            raise UsageError(f"--{option} {os.path.abspath(value)}: no such file")
+    if args.text is not None and not args.text.strip():
+        raise UsageError("--text is empty")
+    import shutil
+    import time
+
+    import bpy
+
+    from . import demo, speech
+
+    t0 = time.perf_counter()
+    # The input first: a bad phone file or a missing espeak-ng fails before the head is built.
+    source = speech.load_input(phonemes=args.phonemes, text=args.text, audio=args.audio,
+                               sample_rate=args.sample_rate, tier=args.tier)
+    with demo.PoseSession(os.path.abspath(args.head) if args.head else None) as session:
+        skin = session.head()
+        scene = bpy.context.scene
+        if args.fps:
+            scene.render.fps, scene.render.fps_base = args.fps, 1.0
+        report = speech.bake_speech(skin, source, mode=args.mode, keys=args.keys, start_frame=args.start_frame,
+                                    seed=args.seed, blink=not args.no_blink, head_motion=not args.no_head_motion,
+                                    visemes=args.visemes, scene=scene)
+        report["stages_s"].update({"head_s": session.stages.get("head", 0.0),
+                                   "muscles_s": session.stages.get("muscles", 0.0)})
+        t = time.perf_counter()
+        bpy.ops.wm.save_as_mainfile(filepath=out, check_existing=False)
+        report["stages_s"]["save_s"] = time.perf_counter() - t
+    if source.packed:
+        wav = os.path.splitext(out)[0] + ".wav"
+        shutil.copyfile(source.audio_path, wav)
+        report["audio"] = wav
+    report["wall_s"] = time.perf_counter() - t0
+    report["out"] = out
+    if report_path:
+        with open(report_path, "w") as f:
+            json.dump(report, f, indent=2)
+    for w in report["warnings"]:
+        print(f"mimetic: warning: {w}", file=sys.stderr)
+    err = "" if args.mode == "exact" else f", error {report['rms_mm']:.3f} mm RMS / {report['max_mm']:.3f} mm max"
+    print(f"mimetic: wrote {out} — {report['frames']} frames at {report['fps']:g} fps, {report['keys_written']} shape "
+          f"keys ({args.mode}{err}), {report['wall_s']:.1f} s")
     return 0
 
 

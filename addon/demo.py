@@ -99,6 +99,16 @@ def demo(out, faces=3600, eye_colour="brown"):
         poses_path = os.path.join(out, "poses.png")
         poses = pose_sheet(skin, scene, camera, poses_path, stages)
 
+        speech_path = os.path.join(out, "speech.png")
+        spoken = speech_sheet(skin, scene, camera, speech_path, stages)
+        if spoken.get("baked"):
+            # Its own file: demo.blend stays the head at rest, which `pose --head` poses (a posed skin with shape
+            # keys would show the keys, not the pose).
+            t = time.perf_counter()
+            spoken["blend"] = os.path.join(out, "speech.blend")
+            bpy.ops.wm.save_as_mainfile(filepath=spoken["blend"], check_existing=False, copy=True)
+            stages["save_speech"] = time.perf_counter() - t
+
         background = [preview.to_display(c) for c in preview.BACKGROUND]
         report = {
             "blender_version": bpy.app.version_string,
@@ -112,8 +122,10 @@ def demo(out, faces=3600, eye_colour="brown"):
             "objects": _object_counts(collection),
             "files": {"blend": blend_path, "preview": preview_path},
             "poses_png": poses_path,
+            "speech_png": speech_path if spoken.get("baked") else None,
             "muscles": {m.name: {"kind": m.kind, "fibres": len(m.fibres)} for m in fitted.muscles},
             "poses": poses,
+            "speech": spoken,
             "preview": {"size": list(sheet.shape[1::-1]), "view_size": list(preview.VIEW_SIZE),
                         "views": list(images), "fill_target": preview.FILL,
                         "head_share": {k: head_share(img, background) for k, img in images.items()}},
@@ -229,13 +241,12 @@ class PoseSession:
             return read_muscles(self.skin).parameter_names()
         return load_muscle_set().parameter_names()
 
-    def pose(self, muscles, jaw_rotation, jaw_translation, out, png=None):
-        """Pose and write OUT.blend (and the PNG). Returns the report (stages_s, parameters, files)."""
-        from . import pose, preview
+    def head(self):
+        """The skin of the session's head with its muscles: the generic head is built (into an empty scene) when no
+        file was given, and the default muscles are fitted when the head has none."""
         from .muscles import build_muscles, muscle_objects
         from .scene import head_root_of, write_head
 
-        stages = self.stages
         if self.skin is None:
             from ..core import generic_head
 
@@ -243,12 +254,19 @@ class PoseSession:
             bpy.ops.wm.read_homefile(use_empty=True)
             head = generic_head.build_generic_head()
             self.skin = head_root_of(write_head(head, scene=bpy.context.scene))
-            stages["head"] = time.perf_counter() - t
-        skin = self.skin
+            self.stages["head"] = time.perf_counter() - t
         t = time.perf_counter()
-        if not muscle_objects(skin):
-            build_muscles(skin)
-        stages["muscles"] = time.perf_counter() - t
+        if not muscle_objects(self.skin):
+            build_muscles(self.skin)
+        self.stages["muscles"] = time.perf_counter() - t
+        return self.skin
+
+    def pose(self, muscles, jaw_rotation, jaw_translation, out, png=None):
+        """Pose and write OUT.blend (and the PNG). Returns the report (stages_s, parameters, files)."""
+        from . import pose, preview
+
+        stages = self.stages
+        skin = self.head()
         pose.set_pose(skin, muscles, jaw_rotation, jaw_translation)
         timings = pose.apply_pose(skin)
         stages["build_engine"] = timings.get("build_engine_s", 0.0)
@@ -267,3 +285,45 @@ class PoseSession:
             stages["render"] = time.perf_counter() - t
         return {"stages_s": stages, "muscles": muscles, "jaw_rotation_rad": jaw_rotation,
                 "jaw_translation_m": jaw_translation, "files": {"blend": out, "png": png}}
+
+
+# --- speech -------------------------------------------------------------------------------------------------------
+
+DEMO_SENTENCE = "Hello! Mimetic speaks with muscles: a quiet fox jumps over the moon."
+SPEECH_VIEWS = {"front": (0.0, 2.0)}
+SPEECH_CELLS = 12              # phone centres shown (evenly chosen when the sentence has more)
+
+
+def speech_sheet(skin, scene, camera, path, stages, text=DEMO_SENTENCE):
+    """Bake `text` (espeak-ng) onto the head (compressed, 16 keys) and render the frame at each of up to SPEECH_CELLS
+    phone centres, labelled with the phone, into `path`. Without espeak-ng the demo goes on without speech and says
+    why. Returns the bake's figures."""
+    from ..core.errors import MimeticError
+    from . import preview, speech
+
+    t = time.perf_counter()
+    try:
+        source = speech.load_input(text=text)
+    except MimeticError as e:
+        return {"baked": False, "why": str(e)}
+    report = speech.bake_speech(skin, source, mode="compressed", keys=16, start_frame=1, seed=1)
+    stages["bake_speech"] = time.perf_counter() - t
+    fps = report["fps"]
+    segments = [s for s in source.track.segments if s.phone != "sil"]
+    pick = np.unique(np.linspace(0, len(segments) - 1, min(SPEECH_CELLS, len(segments))).round().astype(int))
+    points = preview.mouth_points(skin)
+    cells = []
+    t = time.perf_counter()
+    for k in pick:
+        seg = segments[k]
+        frame = 1 + int(round(seg.centre * fps))
+        scene.frame_set(frame)
+        images = preview.render_views(scene, camera, points, views=SPEECH_VIEWS, size=POSE_VIEW_SIZE, fill=POSE_FILL)
+        cells.append((f"/{seg.phone}/", f"{seg.label}  t={seg.centre:.2f} s  f{frame}",
+                      preview.side_by_side(images.values())))
+    scene.frame_set(1)
+    stages["render_speech"] = time.perf_counter() - t
+    preview.write_png_rgb(preview.labelled_grid(cells, columns=min(6, len(cells))), path)
+    keep = ("frames", "fps", "rms_mm", "max_mm", "keys", "stages_s", "compressed_table", "warnings")
+    return {"baked": True, "text": text, "phones": [s.phone for s in source.track.segments],
+            **{k: report[k] for k in keep if k in report}}

@@ -161,6 +161,39 @@ class MIMETIC_PG_connection(bpy.types.PropertyGroup):
     stiffness: FloatProperty(name="Stiffness", default=1.0, min=1e-6)
 
 
+SPEECH_MODE_ITEMS = (
+    ("exact", "Exact", "One shape key per frame: every frame reproduced"),
+    ("compressed", "Compressed", "K shape keys from an SVD of the frames, and their weights"),
+    ("muscles", "Muscles", "One shape key per articulator parameter at full value, weights from the curves"),
+)
+SPEECH_SOURCE_ITEMS = (
+    ("FILE", "Phone File", "Timed phones from a file (TIMIT .phn, TextGrid, MBROLA .pho, HTK .lab, CSV, JSON)"),
+    ("TEXT", "Text", "Text spoken by espeak-ng (which also makes the audio)"),
+)
+
+
+class MIMETIC_PG_speech(bpy.types.PropertyGroup):
+    """The Bake Speech settings of a head (on its skin) and the last bake's report."""
+
+    source: EnumProperty(name="Source", items=SPEECH_SOURCE_ITEMS, default="FILE")
+    phonemes: StringProperty(name="Phones", subtype='FILE_PATH',
+                             description="Phone timings: .phn, .TextGrid, .pho, .lab, .csv or .json")
+    audio: StringProperty(name="Audio", subtype='FILE_PATH', description="The line's audio (WAV), placed as a sound "
+                                                                         "strip at the start frame (optional)")
+    text: StringProperty(name="Text", description="What the head says (spoken by espeak-ng)")
+    sample_rate: IntProperty(name="Sample Rate", default=16000, min=1, description="TIMIT .phn sample rate (Hz)")
+    mode: EnumProperty(name="Mode", items=SPEECH_MODE_ITEMS, default="compressed")
+    keys: IntProperty(name="Keys", default=16, min=1, max=256, description="Shape keys of the compressed mode")
+    start_frame: IntProperty(name="Start Frame", default=1, description="The frame the line starts on")
+    seed: IntProperty(name="Seed", default=0, min=0, description="Seed of the blinks and the head motion")
+    blink: BoolProperty(name="Blink", default=True, description="Blink at randomised intervals (paper §5.4)")
+    head_motion: BoolProperty(name="Head Motion", default=True,
+                              description="Small random head rotations about x, y and z (paper §5.4)")
+    visemes: BoolProperty(name="Visemes", default=False,
+                          description="Also add the 15 standard visemes as shape keys posed by the muscles")
+    report: StringProperty(name="Report", description="The last bake's figures (JSON)")
+
+
 class MIMETIC_PG_object(bpy.types.PropertyGroup):
     """Mimetic's data on an object. Only `role` matters on parts; the head fields are used on the skin."""
 
@@ -200,10 +233,12 @@ class MIMETIC_PG_object(bpy.types.PropertyGroup):
                                         "use the Pose button)")
     pose_error: StringProperty(name="Pose Error", description="Why the last automatic pose failed (empty: it did "
                                                               "not)")
+    speech: PointerProperty(type=MIMETIC_PG_speech, name="Speech")
 
 
 # Dependencies first: a PropertyGroup must be registered before a property that points at it.
-CLASSES = (MIMETIC_PG_landmark, MIMETIC_PG_point, MIMETIC_PG_muscle, MIMETIC_PG_connection, MIMETIC_PG_object)
+CLASSES = (MIMETIC_PG_landmark, MIMETIC_PG_point, MIMETIC_PG_muscle, MIMETIC_PG_connection, MIMETIC_PG_speech,
+           MIMETIC_PG_object)
 
 
 def register_properties():

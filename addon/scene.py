@@ -133,6 +133,30 @@ def _new_mesh(name, vertices, faces, uv=None):
     return me
 
 
+# Per-face integer attributes of core meshes that travel with their Blender meshes (core.teeth: the FDI number of each
+# tooth face, which the mouth measures and the tongue's contacts use).
+FACE_ATTRIBUTES = {"tooth": "mimetic_tooth"}
+
+
+def _store_face_attributes(me, mesh):
+    for key, name in FACE_ATTRIBUTES.items():
+        values = (mesh.attributes or {}).get(key)
+        if values is not None and len(values) == len(me.polygons):
+            attr = me.attributes.new(name, 'INT', 'FACE')
+            attr.data.foreach_set("value", np.asarray(values, np.int32))
+
+
+def _read_face_attributes(me):
+    out = {}
+    for key, name in FACE_ATTRIBUTES.items():
+        attr = me.attributes.get(name)
+        if attr is not None and attr.domain == 'FACE' and attr.data_type == 'INT':
+            values = np.empty(len(attr.data), np.int32)
+            attr.data.foreach_get("value", values)
+            out[key] = values
+    return out
+
+
 def _read_mesh(obj, name):
     """(vertices (n, 3) float64 in the object's local frame, faces (m, 3) int32, uv (m, 3, 2) float32 or None).
     Raises MimeticError when the object has no mesh or faces that are not triangles."""
@@ -279,8 +303,9 @@ def write_head(head, collection_name=None, *, context=None, scene=None, parent_c
         skin = add_object("SKIN", "skin", skin_mesh)
         objects = {"SKIN": skin}
         for role, part, mesh in parts:
-            objects[role] = add_object(role, part, keep(_new_mesh(f"{name}_{part}", local[role], mesh.faces,
-                                                                  mesh.uv)))
+            part_mesh = keep(_new_mesh(f"{name}_{part}", local[role], mesh.faces, mesh.uv))
+            _store_face_attributes(part_mesh, mesh)
+            objects[role] = add_object(role, part, part_mesh)
         if sides:
             eyeball = keep(_new_mesh(f"{name}_eyeball", head.eye_mesh.vertices, head.eye_mesh.faces,
                                      head.eye_mesh.uv))
@@ -415,7 +440,8 @@ def read_head(obj):
     for part, role in PART_ROLE.items():
         if role in p.parts:
             pv, pf, puv = _read_mesh(objects[role], part)
-            head.parts[part] = TriMesh(head.to_skull(_transform(frames[role], pv)), pf, part, puv)
+            head.parts[part] = TriMesh(head.to_skull(_transform(frames[role], pv)), pf, part, puv,
+                                       _read_face_attributes(objects[role].data))
     eye = next((objects[EYE_ROLE[s]] for s in EYE_SIDES if EYE_ROLE[s] in p.parts), None)
     if eye is not None:
         ev, ef, euv = _read_mesh(eye, "eyeball")

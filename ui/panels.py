@@ -7,12 +7,25 @@ from ..addon.scene import head_objects, head_root
 from ..core.errors import MimeticError
 
 
-class MIMETIC_PT_head(bpy.types.Panel):
-    bl_idname = "MIMETIC_PT_head"
-    bl_label = "Head"
+class _Sidebar:
+    """Where every Mimetic panel lives: the 3D View's sidebar, tab "Mimetic"."""
+
     bl_space_type = 'VIEW_3D'
     bl_region_type = 'UI'
     bl_category = "Mimetic"
+
+
+class _HeadPanel(_Sidebar):
+    """A sidebar panel shown while a Mimetic head (or a part of it) is active."""
+
+    @classmethod
+    def poll(cls, context):
+        return head_root(context.active_object) is not None
+
+
+class MIMETIC_PT_head(_Sidebar, bpy.types.Panel):
+    bl_idname = "MIMETIC_PT_head"
+    bl_label = "Head"
 
     def draw(self, context):
         layout = self.layout
@@ -45,18 +58,11 @@ def _label(name):
     return name.replace("_", " ").title()
 
 
-class MIMETIC_PT_muscles(bpy.types.Panel):
+class MIMETIC_PT_muscles(_HeadPanel, bpy.types.Panel):
     """The head's muscles and jaw as pose sliders (paper §5.1 parameters), and the buttons that build and pose."""
 
     bl_idname = "MIMETIC_PT_muscles"
     bl_label = "Muscles"
-    bl_space_type = 'VIEW_3D'
-    bl_region_type = 'UI'
-    bl_category = "Mimetic"
-
-    @classmethod
-    def poll(cls, context):
-        return head_root(context.active_object) is not None
 
     def draw(self, context):
         from ..addon.muscles import muscle_objects
@@ -93,14 +99,11 @@ class MIMETIC_PT_muscles(bpy.types.Panel):
         layout.prop(skin, "display_type", text="Skin")
 
 
-class MIMETIC_PT_muscle_editor(bpy.types.Panel):
+class MIMETIC_PT_muscle_editor(_Sidebar, bpy.types.Panel):
     """The active muscle: its type and parameters, its fibres, mirroring onto its twin."""
 
     bl_idname = "MIMETIC_PT_muscle_editor"
     bl_label = "Muscle Editor"
-    bl_space_type = 'VIEW_3D'
-    bl_region_type = 'UI'
-    bl_category = "Mimetic"
 
     @classmethod
     def poll(cls, context):
@@ -145,4 +148,47 @@ class MIMETIC_PT_muscle_editor(bpy.types.Panel):
             layout.operator("mimetic.mirror_muscle", text=f"Mirror onto {_label(twin)}", icon='MOD_MIRROR')
 
 
-CLASSES = (MIMETIC_PT_head, MIMETIC_PT_muscles, MIMETIC_PT_muscle_editor)
+class MIMETIC_PT_speech(_HeadPanel, bpy.types.Panel):
+    """Bake Speech: the line (a phone file and its audio, or text), the bake mode, and the last bake's figures."""
+
+    bl_idname = "MIMETIC_PT_speech"
+    bl_label = "Speech"
+
+    def draw(self, context):
+        import json
+
+        layout = self.layout
+        skin = head_root(context.active_object)
+        s = skin.mimetic.speech
+        layout.prop(s, "source", expand=True)
+        if s.source == "TEXT":
+            layout.prop(s, "text", text="")
+        else:
+            layout.prop(s, "phonemes")
+            layout.prop(s, "audio")
+        col = layout.column(align=True)
+        col.prop(s, "mode")
+        if s.mode == "compressed":
+            col.prop(s, "keys")
+        col.prop(s, "start_frame")
+        row = layout.row(align=True)
+        row.prop(s, "blink", toggle=True)
+        row.prop(s, "head_motion", toggle=True)
+        row.prop(s, "visemes", toggle=True)
+        if s.blink or s.head_motion:
+            layout.prop(s, "seed")
+        row = layout.row(align=True)
+        row.operator("mimetic.bake_speech", icon='SPEAKER')
+        row.operator("mimetic.remove_speech", text="", icon='TRASH')
+        if s.report:
+            try:
+                r = json.loads(s.report)
+            except ValueError:
+                return
+            col = layout.column(align=True)
+            col.label(text=f"{r['frames']} frames, {r['keys_written']} keys ({r['mode']})", icon='INFO')
+            if r["mode"] != "exact":
+                col.label(text=f"Error: {r['rms_mm']:.3f} mm RMS, {r['max_mm']:.3f} mm max")
+
+
+CLASSES = (MIMETIC_PT_head, MIMETIC_PT_muscles, MIMETIC_PT_muscle_editor, MIMETIC_PT_speech)

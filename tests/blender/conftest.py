@@ -94,3 +94,23 @@ def make_head(name="test", eye_colour="blue", affine=SHEARED, parts=("cranium", 
                 eye_centers={"L": ref.EYE_CENTER_L.copy(), "R": ref.EYE_CENTER_R.copy()} if eyes else {},
                 eye_colour=eye_colour, landmarks=landmarks, bone_landmarks=dict(skull.landmarks),
                 tmj_origin=skull.tmj_origin.copy(), tmj_axis=skull.tmj_axis.copy(), jaw_weights=jaw)
+
+
+@pytest.fixture(scope="session")
+def generic():
+    """The default generic head (core; built once per test session, ~15 s). Read-only."""
+    from mimetic.core import generic_head
+
+    return generic_head.build_generic_head()
+
+
+@pytest.fixture
+def skin(generic, addon):
+    """The generic head in the (empty) scene, its skin active and selected, muscles built by the operator."""
+    from mimetic.addon.scene import head_root_of, write_head
+
+    s = head_root_of(write_head(generic))
+    addon.context.view_layer.objects.active = s
+    s.select_set(True)
+    assert addon.ops.mimetic.build_muscles() == {'FINISHED'}
+    return s

@@ -12,28 +12,11 @@ import bpy
 
 from mimetic.addon import muscles as am
 from mimetic.addon import pose
-from mimetic.addon.scene import head_objects, head_root_of, read_head, write_head
+from mimetic.addon.scene import head_objects, read_head
 from mimetic.core.muscle_drive import fit_to_head
 from mimetic.core.muscles import load_muscle_set
 
 F32 = 1e-6
-
-
-@pytest.fixture(scope="module")
-def generic():
-    from mimetic.core import generic_head
-
-    return generic_head.build_generic_head()
-
-
-@pytest.fixture
-def skin(generic):
-    """The generic head in the (empty) scene, its skin active and selected, muscles built by the operator."""
-    s = head_root_of(write_head(generic))
-    bpy.context.view_layer.objects.active = s
-    s.select_set(True)
-    assert bpy.ops.mimetic.build_muscles() == {'FINISHED'}
-    return s
 
 
 def muscle(skin, name):

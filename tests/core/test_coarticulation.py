@@ -310,9 +310,9 @@ def posed():
 
 def test_bilabials_close_the_lips(posed):
     poses, m = posed
-    # Measured 0.95 mm for /p b m/ (rest 2.39 mm): the most this muscle model closes the lips (see the TOML).
+    # Measured 0.53 mm for /p b m/ (rest 2.39 mm), see the TOML; speech must stay under 1 mm with the overlap.
     for phone in ("p", "b", "m"):
-        assert mouth.lip_gap(m, poses[phone][0]) <= 1.0 * MM, phone
+        assert mouth.lip_gap(m, poses[phone][0]) <= 0.7 * MM, phone
     assert mouth.lip_gap(m, poses["sil"][0]) > 2.0 * MM
 
 

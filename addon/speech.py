@@ -1,0 +1,499 @@
+"""Baking speech onto a head in Blender: phones (a file, or text through espeak-ng) → core.speech's performance →
+shape keys on the skin with their weight curves, the jaw keyed as a transform (carrying the lower teeth and the
+tongue), head motion on the head's root, and the audio as a sound strip.
+
+Modes (core.bake): `exact` — one shape key per frame, its value 1 at its frame and 0 at the neighbours (linear, so
+sub-frames blend neighbouring frames); `compressed` — K keys from an SVD and their weights; `muscles` — one key per
+articulator parameter at full value plus one for the blink, weights from the curves.
+
+What is kept: the user's shape keys, actions and NLA tracks. The bake lives in its own actions ("Mimetic Speech …"),
+each on an NLA track named TRACK on the shape keys, the mandible and the skin object; its key blocks are named with
+KEY_PREFIX and listed on the skin (BAKE_PROPERTY), so re-baking replaces exactly the previous Mimetic bake.
+
+All or nothing: everything is computed before the scene is touched; the new keys, actions, tracks and strip are made
+under temporary names and only then swapped for the old bake, and a failure while writing removes what was made.
+"""
+
+import json
+import math
+import os
+import tempfile
+import time
+
+import numpy as np
+
+import bpy
+
+from ..core.errors import MimeticError
+
+KEY_PREFIX = "Mimetic "
+TEMP_PREFIX = "Mimetic~"
+TRACK = "Mimetic Speech"
+BAKE_PROPERTY = "mimetic_speech"
+MODES = ("exact", "compressed", "muscles")
+_LINEAR = 1   # Keyframe.interpolation enum index of 'LINEAR' (CONSTANT, LINEAR, BEZIER, …)
+
+
+class SpeechInput:
+    """What to say: a PhoneTrack, the audio file to place (or None), and where they came from."""
+
+    def __init__(self, track, audio_path=None, timings=None, packed=False):
+        self.track = track
+        self.audio_path = audio_path
+        self.timings = timings or {}
+        self.packed = packed      # the audio was made here (text), so it is packed into the .blend
+
+
+def load_input(phonemes=None, text=None, audio=None, sample_rate=16000, tier=None, voice="en-us"):
+    """A SpeechInput from a phone file (with an optional WAV) or from text (espeak-ng, which also makes the audio).
+    Raises MimeticError naming the file and line for bad input, with warnings kept on the track."""
+    if (phonemes is None) == (text is None):
+        raise MimeticError("speech: give either a phone file or a text, not both and not neither")
+    t = time.perf_counter()
+    timings = {}
+    if text is not None:
+        from ..core import tts
+
+        if not text.strip():
+            raise MimeticError("speech: the text is empty")
+        speech = tts.synthesize(text, voice=voice)
+        timings["tts_s"] = time.perf_counter() - t
+        fd, path = tempfile.mkstemp(prefix="mimetic_speech_", suffix=".wav")
+        os.close(fd)
+        tts.write_wav(path, speech.samples, speech.sample_rate)
+        return SpeechInput(speech.track, path, timings, packed=True)
+    from ..core import phone_files
+
+    phonemes = os.path.abspath(bpy.path.abspath(phonemes)) if phonemes.startswith("//") else os.path.abspath(phonemes)
+    if not os.path.isfile(phonemes):
+        raise MimeticError(f"{phonemes}: no such phone file")
+    track = phone_files.read_phones(phonemes, sample_rate=sample_rate, tier=tier)
+    timings["parse_s"] = time.perf_counter() - t
+    audio_path = None
+    if audio:
+        from ..core import tts
+
+        audio_path = os.path.abspath(bpy.path.abspath(audio)) if audio.startswith("//") else os.path.abspath(audio)
+        if not os.path.isfile(audio_path):
+            raise MimeticError(f"{audio_path}: no such audio file")
+        samples, rate = tts.read_wav(audio_path)
+        track.warnings.extend(phone_files.check_against_audio(track, len(samples) / float(rate)))
+    return SpeechInput(track, audio_path, timings)
+
+
+# --- actions ------------------------------------------------------------------------------------------------------
+
+def _slotted():
+    return "slots" in bpy.types.Action.bl_rna.properties and bpy.app.version >= (4, 4, 0)
+
+
+def _new_action(name, id_type, target):
+    """(action, fcurve collection, slot or None) for animating `target` (an ID of id_type 'KEY' or 'OBJECT').
+    Blender 4.4+: a slotted action with its channel bag (5.0 has no other kind); 4.2–4.3: the action's own fcurves."""
+    action = bpy.data.actions.new(name)
+    if _slotted():
+        from bpy_extras import anim_utils
+
+        slot = action.slots.new(id_type=id_type, name=target.name)
+        bag = anim_utils.action_ensure_channelbag_for_slot(action, slot)
+        return action, bag.fcurves, slot
+    action.id_root = id_type
+    return action, action.fcurves, None
+
+
+def _curve(fcurves, path, index, frames, values):
+    """An F-curve with linear keys at frames (k,) and values (k,)."""
+    fc = fcurves.new(path, index=index)
+    k = len(frames)
+    fc.keyframe_points.add(k)
+    co = np.empty(2 * k, np.float32)
+    co[0::2] = frames
+    co[1::2] = values
+    fc.keyframe_points.foreach_set("co", co)
+    fc.keyframe_points.foreach_set("interpolation", np.full(k, _LINEAR, np.int32))
+    fc.update()
+    return fc
+
+
+def _push_to_track(target, action, slot, start_frame, made):
+    """An NLA track (temporary name) on target holding action as one strip from start_frame on."""
+    ad = target.animation_data or target.animation_data_create()
+    track = ad.nla_tracks.new()
+    track.name = TEMP_PREFIX + TRACK
+    made.append(("track", target, track.name))
+    lo, hi = action.frame_range
+    strip = track.strips.new(action.name, int(math.floor(lo)), action)
+    if slot is not None and hasattr(strip, "action_slot"):
+        strip.action_slot = slot
+    strip.action_frame_start, strip.action_frame_end = lo, max(hi, lo + 1)
+    strip.frame_start = lo
+    strip.frame_end = max(hi, lo + 1)
+    return track
+
+
+# --- removing a bake ----------------------------------------------------------------------------------------------
+
+def bake_record(skin):
+    """The previous bake's record on the skin: {"keys": [...], "actions": [...], "strip": name, ...} or None."""
+    text = skin.get(BAKE_PROPERTY)
+    if not text:
+        return None
+    try:
+        return json.loads(text)
+    except (TypeError, ValueError):
+        return None
+
+
+def _bake_targets(skin):
+    from .scene import head_objects
+
+    objs = head_objects(skin)
+    targets = [skin]
+    if skin.data.shape_keys is not None:
+        targets.append(skin.data.shape_keys)
+    if "MANDIBLE" in objs:
+        targets.append(objs["MANDIBLE"])
+    return targets
+
+
+def remove_bake(skin, scene=None, record=None):
+    """Remove the Mimetic bake on `skin` (its key blocks, actions, NLA tracks and sound strip); nothing else."""
+    record = record if record is not None else bake_record(skin)
+    if record is None:
+        return False
+    key = skin.data.shape_keys
+    if key is not None:
+        for name in record.get("keys", []):
+            kb = key.key_blocks.get(name)
+            if kb is not None:
+                skin.shape_key_remove(kb)
+    for target in _bake_targets(skin):
+        ad = target.animation_data
+        if ad is None:
+            continue
+        for track in [t for t in ad.nla_tracks if t.name == TRACK]:
+            ad.nla_tracks.remove(track)
+    for name in record.get("actions", []):
+        action = bpy.data.actions.get(name)
+        if action is not None and action.users == 0:
+            bpy.data.actions.remove(action)
+    scene = scene or bpy.context.scene
+    name = record.get("strip")
+    if name and scene.sequence_editor is not None:
+        strip = _strips(scene.sequence_editor).get(name)
+        if strip is not None:
+            _strips(scene.sequence_editor).remove(strip)
+    if BAKE_PROPERTY in skin:
+        del skin[BAKE_PROPERTY]
+    return True
+
+
+def _strips(editor):
+    return editor.strips if hasattr(editor, "strips") else editor.sequences
+
+
+# --- the bake -----------------------------------------------------------------------------------------------------
+
+class BakePlan:
+    """Everything a bake writes, computed before the scene is touched: the performance, the keys' displacements
+    (basis (k, n, 3) metres, or None for exact), their weights (frames, k), key names, viseme displacements, the
+    report."""
+
+    def __init__(self, source, mode, start_frame, perf, curves, head, basis, weights, names, visemes, report):
+        self.source, self.mode, self.start_frame = source, mode, int(start_frame)
+        self.perf, self.curves, self.head = perf, curves, head
+        self.basis, self.weights, self.names, self.visemes = basis, weights, names, visemes
+        self.report = report
+
+    @property
+    def frames(self):
+        """(frames,) float64 scene frame numbers of the performance's frames."""
+        return self.start_frame + np.arange(self.curves.frames, dtype=np.float64)
+
+
+def plan_bake(skin, source, mode="exact", keys=16, start_frame=1, seed=0, blink=True, head_motion=True,
+              visemes=False, scene=None, progress=None):
+    """Compute a bake of `source` (a SpeechInput) for the head whose skin is `skin`; the scene is not changed.
+    progress: callable(fraction 0..1, stage) or None. Returns a BakePlan."""
+    from ..core import bake, speech
+    from ..core.eyelids import build_eyelids
+    from . import pose
+    from .muscles import muscle_objects
+
+    if mode not in MODES:
+        raise MimeticError(f"speech: unknown bake mode '{mode}' (known: {', '.join(MODES)})")
+    if mode == "compressed" and not 1 <= int(keys) <= 256:
+        raise MimeticError(f"speech: the number of shape keys must be 1 to 256, got {keys}")
+    scene = scene or bpy.context.scene
+    fps = scene.render.fps / scene.render.fps_base
+    report = {"mode": mode, "fps": fps, "start_frame": int(start_frame), "stages_s": dict(source.timings),
+              "warnings": list(source.track.warnings), "phones": len(source.track.segments)}
+    stages = report["stages_s"]
+    say = progress or (lambda fraction, stage: None)
+    t = time.perf_counter()
+    if not muscle_objects(skin):
+        raise MimeticError(f"head '{skin.name}' has no muscles: run Build Muscles first")
+    engine, drive, mset, head = pose.engine_for(skin)
+    stages["engine_s"] = time.perf_counter() - t
+    t = time.perf_counter()
+    options = speech.SpeechOptions(fps=fps, seed=int(seed), blink=bool(blink), head_motion=bool(head_motion))
+    curves = speech.speech_curves(source.track, options)
+    stages["coarticulation_s"] = time.perf_counter() - t
+    eyelids = build_eyelids(head) if blink else None
+    if blink and eyelids is None:
+        report["warnings"].append(f"head '{skin.name}' has no eyelids Mimetic can close: no blinks")
+    t = time.perf_counter()
+    perf = speech.perform(engine, curves, eyelids, progress=lambda i, n: say(0.8 * i / n, "simulating"))
+    stages["simulate_s"] = time.perf_counter() - t
+    report.update(frames=curves.frames, duration_s=float(curves.times[-1]), engine=perf.timings)
+    report["mouth"] = speech.mouth_checks(head, perf)
+    D = perf.displacements
+    t = time.perf_counter()
+    report["compressed_table"] = bake.compression_table(D)
+    stages["compression_table_s"] = time.perf_counter() - t
+    t = time.perf_counter()
+    if mode == "exact":
+        basis, weights, names = None, None, [f"f{i:04d}" for i in range(curves.frames)]
+        report.update(rms_mm=0.0, max_mm=0.0)
+    elif mode == "compressed":
+        c = bake.compress(D, int(keys))
+        basis, weights, names = c.basis, c.weights, [f"svd{k:02d}" for k in range(c.keys)]
+        report.update(rms_mm=c.rms_mm, max_mm=c.max_mm, keys=c.keys)
+    else:
+        poses, full = speech.full_value_poses(engine)
+        weights = bake.linear_weights(curves.values, full)
+        basis = np.stack([poses[k] for k in full])
+        names = list(full)
+        if eyelids is not None and np.any(curves.blink > 0):
+            closed = eyelids.displace(perf.rest, 1.0, 1.0) - perf.rest
+            basis = np.concatenate([basis, closed[None]])
+            weights = np.concatenate([weights, curves.blink[:, None]], axis=1)
+            names.append("blink")
+        rms, mx = bake.frame_error(bake.blend(basis, weights), D)
+        report.update(rms_mm=rms, max_mm=mx, keys=len(names))
+    stages["keys_s"] = time.perf_counter() - t
+    t = time.perf_counter()
+    viseme_poses = _viseme_poses(engine) if visemes else {}
+    if visemes:
+        stages["visemes_s"] = time.perf_counter() - t
+    return BakePlan(source, mode, start_frame, perf, curves, head, basis, weights, names, viseme_poses, report)
+
+
+def apply_bake(skin, plan, scene=None, progress=None):
+    """Write a BakePlan onto the head, replacing the previous Mimetic bake; all or nothing. Returns the report."""
+    from . import pose
+
+    scene = scene or bpy.context.scene
+    report = plan.report
+    if progress is not None:
+        progress(0.85, "writing")
+    t = time.perf_counter()
+    frames = plan.frames
+    old = bake_record(skin)
+    posed = pose.is_posed(skin)
+    saved_pose = pose.pose_of(skin) if posed else None
+    made = []
+    try:
+        if posed:
+            pose.reset_pose(skin)
+        record = _write(skin, scene, plan, frames, made)
+        if old is not None:
+            remove_bake(skin, scene, old)
+        _rename(skin, scene, record)
+        skin[BAKE_PROPERTY] = json.dumps(record)
+    except Exception:
+        _undo(skin, scene, made)
+        if saved_pose is not None:
+            pose.set_pose(skin, *saved_pose)
+            pose.apply_pose(skin)
+        raise
+    if scene.frame_end < frames[-1]:
+        scene.frame_end = int(frames[-1])
+        report["warnings"].append(f"scene end frame moved to {scene.frame_end} to show the whole line")
+    report["stages_s"]["write_s"] = time.perf_counter() - t
+    report["keys_written"] = len(record["keys"])
+    report["audio"] = plan.source.audio_path
+    if progress is not None:
+        progress(1.0, "done")
+    return report
+
+
+def bake_speech(skin, source, mode="exact", keys=16, start_frame=1, seed=0, blink=True, head_motion=True,
+                visemes=False, scene=None, progress=None):
+    """plan_bake then apply_bake: bake `source` onto the head. Returns the report: timings per stage, frames, the
+    mode's error against the exact frames (rms_mm, max_mm), the compressed table (K = 4, 8, 16, 32), warnings."""
+    plan = plan_bake(skin, source, mode, keys, start_frame, seed, blink, head_motion, visemes, scene, progress)
+    return apply_bake(skin, plan, scene, progress)
+
+
+def _viseme_poses(engine):
+    from ..core import visemes
+
+    rest = engine.network.rest
+    out = {}
+    for name in visemes.NAMES:
+        muscles, jaw = visemes.viseme_params(name)
+        out[name] = engine.static_solve(muscles, jaw_rotation=jaw, jaw_translation=0.0) - rest
+    return out
+
+
+def _write(skin, scene, plan, frames, made):
+    """Make the new bake under temporary names; every made thing is listed in `made` for _undo."""
+    from . import scene as scene_io
+
+    perf, curves, head, mode = plan.perf, plan.curves, plan.head, plan.mode
+    basis, weights, names, source, viseme_poses = plan.basis, plan.weights, plan.names, plan.source, plan.visemes
+
+    if skin.data.shape_keys is None:
+        basis_kb = skin.shape_key_add(name="Basis", from_mix=False)
+        made.append(("basis", basis_kb.name))
+    key = skin.data.shape_keys
+    ref = key.reference_key
+    n = len(skin.data.vertices)
+    ref_co = np.empty(3 * n, np.float32)
+    ref.points.foreach_get("co", ref_co)
+    ref_co = ref_co.reshape(n, 3).astype(np.float64)
+
+    def add_key(label, displacement, lo=0.0):
+        kb = skin.shape_key_add(name=TEMP_PREFIX + label, from_mix=False)
+        made.append(("key", kb.name))
+        kb.relative_key = ref
+        kb.slider_min = lo
+        kb.points.foreach_set("co", np.ascontiguousarray(ref_co + displacement, np.float32).ravel())
+        kb.value = 0.0
+        return kb
+
+    action, fcurves, slot = _new_action(TEMP_PREFIX + "Speech Keys", 'KEY', key)
+    made.append(("action", action.name))
+    keys = []
+    if mode == "exact":
+        D = perf.displacements
+        last = len(frames) - 1
+        for i, label in enumerate(names):
+            kb = add_key(label, D[i])
+            keys.append(kb.name)
+            f = [frames[i] + d for d in (-1, 0, 1) if 0 <= i + d <= last]
+            v = [1.0 if d == 0 else 0.0 for d in (-1, 0, 1) if 0 <= i + d <= last]
+            _curve(fcurves, f'key_blocks["{kb.name}"].value', 0, np.array(f), np.array(v))
+    else:
+        for j, label in enumerate(names):
+            lo = -1.0 if np.any(weights[:, j] < 0) else 0.0
+            kb = add_key(label, basis[j], lo)
+            keys.append(kb.name)
+            _curve(fcurves, f'key_blocks["{kb.name}"].value', 0, frames, weights[:, j])
+    for name, displacement in viseme_poses.items():
+        keys.append(add_key("viseme " + name, displacement).name)
+    _push_to_track(key, action, slot, frames[0], made)
+    actions = [action.name]
+
+    objs = scene_io.head_objects(skin)
+    jaw = objs.get("MANDIBLE")
+    if jaw is not None:
+        jaw.rotation_mode = 'XYZ'
+        a, fc, s = _new_action(TEMP_PREFIX + "Speech Jaw", 'OBJECT', jaw)
+        made.append(("action", a.name))
+        _curve(fc, "rotation_euler", 0, frames, perf.jaw_rotation)
+        _push_to_track(jaw, a, s, frames[0], made)
+        actions.append(a.name)
+    if np.any(curves.head_rotation != 0):
+        a, fc, s = _new_action(TEMP_PREFIX + "Speech Head", 'OBJECT', skin)
+        made.append(("action", a.name))
+        loc, rot = _head_channels(skin, head, curves.head_rotation)
+        for c in range(3):
+            _curve(fc, "location", c, frames, loc[:, c])
+            _curve(fc, "rotation_euler", c, frames, rot[:, c])
+        _push_to_track(skin, a, s, frames[0], made)
+        actions.append(a.name)
+
+    strip_name = None
+    if source.audio_path:
+        editor = scene.sequence_editor or scene.sequence_editor_create()
+        strips = _strips(editor)
+        used = {s.channel for s in strips if s.frame_final_start <= frames[-1] and s.frame_final_end >= frames[0]}
+        channel = next(c for c in range(1, 129) if c not in used)
+        strip = strips.new_sound(TEMP_PREFIX + TRACK, source.audio_path, channel, int(frames[0]))
+        made.append(("strip", strip.name))
+        if source.packed and strip.sound is not None:
+            strip.sound.pack()
+        strip_name = strip.name
+    return {"keys": keys, "actions": actions, "strip": strip_name, "mode": mode, "frames": len(frames),
+            "start_frame": int(frames[0])}
+
+
+def _head_channels(skin, head, rotation):
+    """(frames, 3) location and (frames, 3) XYZ Euler of the skin object: its current transform times the head
+    motion about core.speech's pivot, frame by frame."""
+    from mathutils import Euler, Matrix, Vector
+
+    from ..core.speech import head_pivot
+
+    p = Vector(head_pivot(head))
+    base = skin.matrix_basis.copy()
+    loc = np.empty((len(rotation), 3))
+    rot = np.empty((len(rotation), 3))
+    prev = None
+    for i, r in enumerate(rotation):
+        R = Euler((float(r[0]), float(r[1]), float(r[2])), 'XYZ').to_matrix().to_4x4()
+        M = base @ Matrix.Translation(p) @ R @ Matrix.Translation(-p)
+        t, q, _ = M.decompose()
+        e = q.to_euler('XYZ', prev) if prev is not None else q.to_euler('XYZ')
+        prev = e
+        loc[i] = t
+        rot[i] = e
+    skin.rotation_mode = 'XYZ'
+    return loc, rot
+
+
+def _rename(skin, scene, record):
+    """Give the new bake its final names (after the old one is gone)."""
+    key = skin.data.shape_keys
+    final = []
+    for name in record["keys"]:
+        kb = key.key_blocks[name]
+        kb.name = KEY_PREFIX + name[len(TEMP_PREFIX):]
+        final.append(kb.name)
+    # Renaming a key block fixes the F-curve paths that name it.
+    record["keys"] = final
+    acts = []
+    for name in record["actions"]:
+        a = bpy.data.actions[name]
+        a.name = "Mimetic " + name[len(TEMP_PREFIX):]
+        acts.append(a.name)
+    record["actions"] = acts
+    for target in _bake_targets(skin):
+        ad = target.animation_data
+        if ad is not None:
+            for track in ad.nla_tracks:
+                if track.name == TEMP_PREFIX + TRACK:
+                    track.name = TRACK
+    if record["strip"]:
+        strip = _strips(scene.sequence_editor).get(record["strip"])
+        strip.name = TRACK
+        record["strip"] = strip.name
+
+
+def _undo(skin, scene, made):
+    """Remove what a failed write made, newest first."""
+    for kind, *rest in reversed(made):
+        try:
+            if kind == "key" or kind == "basis":
+                key = skin.data.shape_keys
+                kb = key.key_blocks.get(rest[0]) if key is not None else None
+                if kb is not None:
+                    skin.shape_key_remove(kb)
+            elif kind == "action":
+                a = bpy.data.actions.get(rest[0])
+                if a is not None:
+                    bpy.data.actions.remove(a)
+            elif kind == "track":
+                target, name = rest
+                ad = target.animation_data
+                if ad is not None:
+                    for track in [t for t in ad.nla_tracks if t.name == name]:
+                        ad.nla_tracks.remove(track)
+            elif kind == "strip" and scene.sequence_editor is not None:
+                strip = _strips(scene.sequence_editor).get(rest[0])
+                if strip is not None:
+                    _strips(scene.sequence_editor).remove(strip)
+        except (ReferenceError, RuntimeError):
+            pass

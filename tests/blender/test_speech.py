@@ -1,0 +1,243 @@
+"""Bake Speech in Blender: the baked shape keys play back the engine's frames (exact within 0.01 mm, the others within
+their reported error), the mouth does what the phones ask on the baked result, the user's shape keys and animation
+survive, re-baking replaces only the Mimetic bake, a failed bake leaves the scene as it was, and the CLI."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import bpy
+
+from mimetic.addon import speech as asp
+from mimetic.addon.scene import head_objects
+from mimetic.core.errors import MimeticError
+from mimetic.core.phones import PhoneTrack, Segment
+from tests.conftest import ROOT
+
+
+def track_of(phones, step=0.12, lead=0.2):
+    """A PhoneTrack: silence, the phones `step` s each, silence."""
+    segs, t = [Segment(0.0, lead, "sil", "sil", 1)], lead
+    for i, p in enumerate(phones.split()):
+        segs.append(Segment(t, t + step, p, p, i + 2))
+        t += step
+    segs.append(Segment(t, t + lead, "sil", "sil", len(segs) + 1))
+    return PhoneTrack(segs, "<test>", "csv", t + lead)
+
+
+def evaluated(skin):
+    dg = bpy.context.evaluated_depsgraph_get()
+    me = skin.evaluated_get(dg).data
+    co = np.empty(3 * len(me.vertices), np.float32)
+    me.vertices.foreach_get("co", co)
+    return co.reshape(-1, 3).astype(np.float64)
+
+
+def scene_state(skin):
+    """What a failed or refused bake must leave exactly as it was."""
+    key = skin.data.shape_keys
+    return (sorted(k.name for k in key.key_blocks) if key else [], sorted(a.name for a in bpy.data.actions),
+            sorted(s.name for s in (bpy.context.scene.sequence_editor.strips
+                                    if bpy.context.scene.sequence_editor else [])),
+            skin.get(asp.BAKE_PROPERTY))
+
+
+def centre_frames(plan, phone):
+    fps = plan.report["fps"]
+    return [int(round(s.centre * fps)) for s in plan.source.track.segments if s.phone == phone]
+
+
+def test_exact_bake_plays_back_the_engine_frames(skin):
+    plan = asp.plan_bake(skin, asp.SpeechInput(track_of("hh ah l ow")), mode="exact", start_frame=10, seed=3)
+    report = asp.apply_bake(skin, plan)
+    assert report["frames"] == plan.curves.frames == len(plan.perf.positions)
+    assert report["keys_written"] == plan.curves.frames
+    scene = bpy.context.scene
+    worst = 0.0
+    for i in range(plan.curves.frames):
+        scene.frame_set(10 + i)
+        worst = max(worst, float(np.abs(evaluated(skin) - plan.perf.positions[i]).max()))
+    assert worst < 1e-5                                   # 0.01 mm
+    jaw = head_objects(skin)["MANDIBLE"]
+    i = int(np.argmax(plan.perf.jaw_rotation))
+    scene.frame_set(10 + i)
+    assert jaw.rotation_euler.x == pytest.approx(plan.perf.jaw_rotation[i], abs=1e-6)
+    assert plan.perf.jaw_rotation.max() > 0.02
+
+
+@pytest.mark.parametrize("mode", ["compressed", "muscles"])
+def test_compressed_and_muscle_bakes_play_back_within_their_reported_error(skin, mode):
+    plan = asp.plan_bake(skin, asp.SpeechInput(track_of("m aa p iy f uw")), mode=mode, keys=8, blink=False,
+                         head_motion=False)
+    report = asp.apply_bake(skin, plan)
+    worst = 0.0
+    for i in range(0, plan.curves.frames, 3):
+        bpy.context.scene.frame_set(1 + i)
+        worst = max(worst, float(np.linalg.norm(evaluated(skin) - plan.perf.positions[i], axis=1).max()))
+    assert worst * 1000 <= report["max_mm"] + 0.01
+    if mode == "compressed":
+        assert report["keys"] == 8
+        table = {r["keys_asked"]: r for r in report["compressed_table"]}
+        assert table[32]["rms_mm"] <= table[16]["rms_mm"] <= table[8]["rms_mm"] <= table[4]["rms_mm"]
+
+
+def test_the_baked_mouth_does_what_the_phones_ask(skin, generic):
+    from mimetic.core import mouth
+
+    plan = asp.plan_bake(skin, asp.SpeechInput(track_of("sil m aa b iy p uw f aa v ow", step=0.16)),
+                         mode="exact", blink=False, head_motion=False)
+    asp.apply_bake(skin, plan)
+    rest = plan.perf.rest
+
+    def at(frame):
+        bpy.context.scene.frame_set(1 + frame)
+        return evaluated(skin)
+
+    for p in ("m", "b", "p"):
+        for f in centre_frames(plan, p):
+            assert mouth.lip_gap(generic, at(f)) <= 1e-3, p
+    neutral = at(0)
+    for f in centre_frames(plan, "uw") + centre_frames(plan, "ow"):
+        assert mouth.lip_protrusion(generic, at(f), rest) > mouth.lip_protrusion(generic, neutral, rest) + 1e-3
+    for f in centre_frames(plan, "iy"):
+        assert mouth.mouth_width(generic, at(f)) > mouth.mouth_width(generic, neutral)
+    jaw_at = {p: max(plan.perf.jaw_rotation[f] for f in centre_frames(plan, p)) for p in ("aa", "iy", "uw", "m")}
+    assert jaw_at["aa"] > max(jaw_at["iy"], jaw_at["uw"], jaw_at["m"])
+
+
+def test_user_shape_keys_and_animation_survive_and_rebaking_replaces_only_the_bake(skin):
+    skin.shape_key_add(name="Basis", from_mix=False)
+    mine = skin.shape_key_add(name="Frown", from_mix=False)
+    mine.value = 0.25
+    skin.data.shape_keys.animation_data_create()
+    mine.keyframe_insert("value", frame=5)
+    user_action = skin.data.shape_keys.animation_data.action
+    asp.bake_speech(skin, asp.SpeechInput(track_of("m aa")), mode="compressed", keys=4)
+    names = [k.name for k in skin.data.shape_keys.key_blocks]
+    assert "Frown" in names and "Basis" in names and sum(n.startswith(asp.KEY_PREFIX) for n in names) == 4
+    asp.bake_speech(skin, asp.SpeechInput(track_of("m aa iy uw")), mode="compressed", keys=6)
+    names = [k.name for k in skin.data.shape_keys.key_blocks]
+    assert sum(n.startswith(asp.KEY_PREFIX) for n in names) == 6 and "Frown" in names
+    ad = skin.data.shape_keys.animation_data
+    assert ad.action == user_action and [t.name for t in ad.nla_tracks] == [asp.TRACK]
+    assert skin.data.shape_keys.key_blocks["Frown"].value == pytest.approx(0.25)
+    assert asp.remove_bake(skin)
+    assert [k.name for k in skin.data.shape_keys.key_blocks] == ["Basis", "Frown"]
+    assert not [a for a in bpy.data.actions if a.name.startswith(("Mimetic Speech", "Mimetic~"))]
+
+
+def test_a_bake_that_fails_while_writing_leaves_the_scene_as_it_was(skin, monkeypatch):
+    asp.bake_speech(skin, asp.SpeechInput(track_of("m aa")), mode="compressed", keys=4)
+    before = scene_state(skin)
+    plan = asp.plan_bake(skin, asp.SpeechInput(track_of("iy uw m")), mode="exact")
+    real = asp._push_to_track
+    calls = []
+
+    def failing(*args):
+        calls.append(1)
+        if len(calls) == 2:                  # after the shape keys, their action and track exist
+            raise RuntimeError("disk full")
+        return real(*args)
+
+    monkeypatch.setattr(asp, "_push_to_track", failing)
+    with pytest.raises(RuntimeError):
+        asp.apply_bake(skin, plan)
+    assert scene_state(skin) == before
+
+
+def test_bad_input_is_refused_by_the_operator_with_the_scene_untouched(skin, tmp_path):
+    bad = tmp_path / "overlap.csv"
+    bad.write_text("start,end,phone\n0.0,0.3,m\n0.2,0.5,aa\n")
+    before = scene_state(skin)
+    s = skin.mimetic.speech
+    s.source, s.phonemes = "FILE", str(bad)
+    with pytest.raises(RuntimeError, match="overlap"):
+        bpy.ops.mimetic.bake_speech()        # the report of a cancelled operator reaches Python as the error
+    assert scene_state(skin) == before
+
+
+def test_the_audio_becomes_a_sound_strip_at_the_start_frame(skin, shared_data):
+    pho, wav = shared_data / "speech" / "greasy_us1.pho", shared_data / "speech" / "greasy_us1.wav"
+    s = skin.mimetic.speech
+    s.source, s.phonemes, s.audio, s.mode, s.keys, s.start_frame = "FILE", str(pho), str(wav), "compressed", 8, 7
+    assert bpy.ops.mimetic.bake_speech() == {'FINISHED'}
+    strips = bpy.context.scene.sequence_editor.strips
+    strip = strips[asp.TRACK]
+    assert strip.type == 'SOUND' and strip.frame_start == 7
+    report = json.loads(s.report)
+    assert report["frames"] == int(2.503 * 24) + 1 and report["keys_written"] == 8
+
+
+def mimetic(*args, timeout=900):
+    return subprocess.run([sys.executable, "-m", "mimetic", *args], capture_output=True, text=True,
+                          cwd=ROOT.parent, timeout=timeout)
+
+
+def test_bake_speech_cli_on_the_generic_head(tmp_path, shared_data):
+    out, rep = tmp_path / "line.blend", tmp_path / "line.json"
+    run = mimetic("bake-speech", "--phonemes", str(shared_data / "speech" / "mfa_michael.TextGrid"), "--mode",
+                  "muscles", "--out", str(out), "--json", str(rep))
+    assert run.returncode == 0, run.stderr[-3000:]
+    report = json.loads(rep.read_text())
+    assert out.is_file() and report["mode"] == "muscles" and report["frames"] == int(1.358685 * 24) + 1
+    assert report["rms_mm"] > 0 and report["max_mm"] >= report["rms_mm"]
+
+
+def test_bake_speech_cli_refuses_bad_input_in_one_line(tmp_path):
+    bad = tmp_path / "bad.phn"
+    bad.write_text("0 1600 h#\n1600 3200 zz\n")
+    run = mimetic("bake-speech", "--phonemes", str(bad), "--out", str(tmp_path / "x.blend"))
+    assert run.returncode == 1 and "bad.phn" in run.stderr and "line 2" in run.stderr and "zz" in run.stderr
+    assert run.stderr.count("\n") == 1 and not (tmp_path / "x.blend").exists()
+
+
+def test_coin_rounds_its_k_and_cow_does_not_on_the_baked_mesh(skin, generic):
+    # Paper §5.2: the lip rounding of the vowel of "coin" already shows during its /k/; "cow"'s vowel does not.
+    from mimetic.core import mouth
+
+    found = {}
+    for word, phones in (("coin", "k oy n"), ("cow", "k aw")):
+        plan = asp.plan_bake(skin, asp.SpeechInput(track_of(phones, step=0.14)), mode="exact", blink=False,
+                             head_motion=False)
+        asp.apply_bake(skin, plan)
+        (k,) = centre_frames(plan, "k")
+        bpy.context.scene.frame_set(1 + k)
+        at_k = evaluated(skin)
+        bpy.context.scene.frame_set(1)
+        # The upper lip: the lower one also follows the jaw, which the vowels open (and "cow"'s more).
+        found[word] = mouth.lip_protrusion(generic, at_k, plan.perf.rest, lip="upper") - mouth.lip_protrusion(
+            generic, evaluated(skin), plan.perf.rest, lip="upper")
+    assert found["coin"] > 0.5e-3 and found["coin"] > found["cow"] + 0.5e-3
+
+
+def test_the_report_carries_the_mouth_measures(skin):
+    plan = asp.plan_bake(skin, asp.SpeechInput(track_of("m aa f uw iy", step=0.16)), mode="compressed", keys=8)
+    checks = plan.report["mouth"]
+    assert [c["phone"] for c in checks["lip_gap_mm"]] == ["m"] and checks["lip_gap_mm"][0]["value"] <= 1.0
+    assert checks["lower_lip_to_upper_teeth_mm"][0]["value"] <= 1.5
+    assert checks["protrusion_mm"][0]["value"] > 1.0 and checks["spread_mm"][0]["value"] > 0.0
+    jaw = {c["phone"]: c["value"] for c in checks["jaw_rad"]}
+    assert jaw["aa"] > max(jaw["uw"], jaw["iy"])
+
+
+def test_visemes_are_added_as_unanimated_keys_posed_by_the_muscles(skin):
+    from mimetic.core.visemes import NAMES
+
+    asp.bake_speech(skin, asp.SpeechInput(track_of("m aa")), mode="compressed", keys=4, visemes=True)
+    kb = skin.data.shape_keys.key_blocks
+    names = [f"{asp.KEY_PREFIX}viseme {v}" for v in NAMES]
+    assert len(NAMES) == 15 and all(n in kb for n in names)
+    n = len(skin.data.vertices)
+
+    def co(block):
+        out = np.empty(3 * n, np.float32)
+        block.points.foreach_get("co", out)
+        return out.reshape(-1, 3)
+
+    basis = co(kb["Basis"])
+    moved = {v: float(np.linalg.norm(co(kb[f"{asp.KEY_PREFIX}viseme {v}"]) - basis, axis=1).max()) for v in NAMES}
+    assert moved["sil"] < 1e-6 and moved["PP"] > 1e-3 and moved["aa"] > 3e-3
+    assert all(kb[name].value == 0.0 for name in names)
