@@ -104,6 +104,26 @@ def build_parser():
     bake.add_argument("--out", required=True, metavar="OUT.blend", help="the baked head's .blend")
     bake.add_argument("--json", metavar="REPORT", help="write the bake's report (timings, errors) as JSON")
     bake.set_defaults(func=run_bake_speech)
+    prev = sub.add_parser("preview", help="run the live preview headlessly for N displayed frames; write its figures",
+                          description="Run the Live Preview pipeline (simulation thread, key-frame ring, display loop "
+                                      "at 60 Hz on the wall clock) on a head for N displayed frames — the generic "
+                                      "head unless --head names a .blend with one — driven by its pose sliders, or "
+                                      "by a line (--phonemes or --text) played from the start; the head is "
+                                      "restored afterwards. Writes the figures (display fps, main-thread ms per "
+                                      "frame, simulation key frames/s, ring waits) as JSON.")
+    line = prev.add_mutually_exclusive_group()
+    line.add_argument("--text", metavar="T", help="a line spoken by espeak-ng")
+    line.add_argument("--phonemes", metavar="FILE", help="a phone timing file")
+    prev.add_argument("--head", metavar="FILE.blend", help="a .blend holding one Mimetic head (default: the generic "
+                                                           "head)")
+    prev.add_argument("--frames", type=_positive("--frames"), default=120, metavar="N",
+                      help="displayed frames (120); a line plays out at least to its end")
+    prev.add_argument("--ring-size", type=_positive("--ring-size"), default=16, metavar="K",
+                      help="key frames in the ring (16; 4 to 64)")
+    prev.add_argument("--blink", action="store_true", help="seeded blinks")
+    prev.add_argument("--head-motion", action="store_true", help="seeded head motion")
+    prev.add_argument("--json", metavar="FILE", help="write the figures as JSON")
+    prev.set_defaults(func=run_preview)
     bench = sub.add_parser("bench", help="run a benchmark from a checkout's tests/benchmarks (prints tables)",
                            description="Run tests/benchmarks/NAME.py of a Mimetic checkout: it prints tables, and "
                                        "with --json/--png writes its figures and a plot. The benchmarks live in the "
@@ -296,6 +316,38 @@ def run_bake_speech(args):
     err = "" if args.mode == "exact" else f", error {report['rms_mm']:.3f} mm RMS / {report['max_mm']:.3f} mm max"
     print(f"mimetic: wrote {out} — {report['frames']} frames at {report['fps']:g} fps, {report['keys_written']} shape "
           f"keys ({args.mode}{err}), {report['wall_s']:.1f} s")
+    return 0
+
+
+def run_preview(args):
+    report_path = writable_file(args.json, "--json", ".json") if args.json else None
+    for option in ("head", "phonemes"):
+        value = getattr(args, option)
+        if value is not None and not os.path.isfile(value):
+            raise UsageError(f"--{option} {os.path.abspath(value)}: no such file")
+    if not 4 <= args.ring_size <= 64:
+        raise UsageError(f"--ring-size {args.ring_size}: the ring holds 4 to 64 key frames")
+    import bpy
+
+    from ..core import speech as core_speech
+    from . import demo, live, speech
+
+    curves = None
+    if args.text is not None or args.phonemes is not None:
+        source = speech.load_input(phonemes=args.phonemes, text=args.text)
+        curves = core_speech.speech_curves(source.track, core_speech.SpeechOptions(
+            fps=30.0, blink=args.blink, head_motion=args.head_motion))
+    with demo.PoseSession(os.path.abspath(args.head) if args.head else None) as session:
+        skin = session.head()
+        stats, _ = live.run_headless(skin, args.frames, source="line" if curves is not None else "sliders",
+                                     ring_size=args.ring_size, blink=args.blink, head_motion=args.head_motion,
+                                     scene=bpy.context.scene, curves=curves)
+    if report_path:
+        with open(report_path, "w") as f:
+            json.dump(stats, f, indent=2)
+    print(f"mimetic: preview {stats['displayed']} frames at {stats['display_fps']:.0f} fps, "
+          f"{stats['main_ms_per_frame']:.2f} ms per frame on the main thread, {stats['sim_keyframes_per_s']:.0f} "
+          f"simulation key frames/s, waits S {stats['waits_sim']} R {stats['waits_render']}")
     return 0
 
 

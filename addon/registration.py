@@ -16,6 +16,8 @@ def register():
     _register_classes()
     addon.register_properties()
     ui.register_menus()
+    from . import live
+    live.register_handlers()
     if hasattr(bpy.utils, "register_cli_command"):
         from . import cli
         _cli_handle = bpy.utils.register_cli_command("mimetic", cli.blender_command)
@@ -26,6 +28,8 @@ def unregister():
     if _cli_handle is not None:
         bpy.utils.unregister_cli_command(_cli_handle)
         _cli_handle = None
+    from . import live
+    live.unregister_handlers()
     ui.unregister_menus()
     addon.unregister_properties()
     _unregister_classes()

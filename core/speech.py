@@ -113,7 +113,9 @@ def perform(engine, curves, eyelids=None, progress=None):
     n_frames = curves.frames
     engine.reset()
     muscles, jaw = curves.frame_params(0)
-    engine.static_solve(muscles, jaw_rotation=jaw, adopt=True)
+    if jaw != 0.0 or any(v != 0.0 for v in muscles.values()):
+        # Lines usually start in silence, which is the rest the reset left; otherwise start at equilibrium.
+        engine.static_solve(muscles, jaw_rotation=jaw, adopt=True)
     rest = engine.network.rest.copy()
     out = np.empty((n_frames, len(rest), 3))
     jaws = np.empty(n_frames)

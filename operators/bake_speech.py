@@ -3,7 +3,6 @@ jaw keyed, the audio placed (addon.speech). Undoable; a failure leaves the scene
 
 import json
 
-from ..core.errors import MimeticError
 from .base import MimeticOperator
 from .pose_head import _active_head
 
@@ -21,12 +20,7 @@ class MIMETIC_OT_bake_speech(MimeticOperator):
 
         skin = _active_head(context)
         s = skin.mimetic.speech
-        if s.source == "TEXT":
-            source = speech.load_input(text=s.text)
-        else:
-            if not s.phonemes:
-                raise MimeticError("Bake Speech: choose a phone file (or switch the source to Text)")
-            source = speech.load_input(phonemes=s.phonemes, audio=s.audio or None, sample_rate=s.sample_rate)
+        source = speech.load_settings_input(s)
         wm = context.window_manager
         wm.progress_begin(0, 100)
         try:

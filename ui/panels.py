@@ -94,6 +94,8 @@ class MIMETIC_PT_muscles(_HeadPanel, bpy.types.Panel):
         row.prop(p, "auto_pose", text="Auto")
         row.operator("mimetic.pose_head", icon='PLAY')
         row.operator("mimetic.reset_pose", icon='LOOP_BACK')
+        op = layout.operator("mimetic.live_preview", text="Live Preview", icon='PLAY_SOUND')
+        op.source = "sliders"
         if p.pose_error:
             layout.label(text=p.pose_error, icon='ERROR')
         layout.prop(skin, "display_type", text="Skin")
@@ -179,6 +181,8 @@ class MIMETIC_PT_speech(_HeadPanel, bpy.types.Panel):
             layout.prop(s, "seed")
         row = layout.row(align=True)
         row.operator("mimetic.bake_speech", icon='SPEAKER')
+        op = row.operator("mimetic.live_preview", text="Preview", icon='PLAY')
+        op.source, op.blink, op.head_motion = "line", s.blink, s.head_motion
         row.operator("mimetic.remove_speech", text="", icon='TRASH')
         if s.report:
             try:

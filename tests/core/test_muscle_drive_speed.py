@@ -22,18 +22,6 @@ from tests.frozen_muscles import arc_lengths, point_at, contract_linear, _rotati
 # --- the generic head ---------------------------------------------------------------------------------------------
 
 @pytest.fixture(scope="module")
-def head():
-    from mimetic.core.scan import generic_head
-    return generic_head()
-
-
-@pytest.fixture(scope="module")
-def drive(head):
-    from mimetic.core.muscle_drive import build_drive
-    return build_drive(head)
-
-
-@pytest.fixture(scope="module")
 def frozen(drive):
     return FrozenDrive(drive)
 

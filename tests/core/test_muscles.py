@@ -142,18 +142,6 @@ def test_bad_muscle_files_name_the_muscle_and_field(tmp_path, text, message):
 
 # --- on the generic head ------------------------------------------------------------------------------------------
 
-@pytest.fixture(scope="module")
-def head():
-    from mimetic.core.generic_head import build_generic_head
-    return build_generic_head()
-
-
-@pytest.fixture(scope="module")
-def drive(head):
-    from mimetic.core.muscle_drive import build_drive
-    return build_drive(head)
-
-
 def test_fitted_fibres_lie_at_depth_under_the_skin_with_origins_on_bone(head, drive):
     from mimetic.core.proximity import cap_boundary_loops, closest_points, winding_numbers
     skin = head.skin

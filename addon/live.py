@@ -1,0 +1,274 @@
+"""Live Preview in Blender (paper §5.3): the simulation thread S (core.worker) fills the key-frame ring (core.ring);
+the main thread R — a window-manager timer in the UI, a plain loop headless — samples the interpolator
+(core.interpolation) at display rate and applies the frame to the skin and the jaw.
+
+Everything lives in plain classes (PreviewSession, Applier) that the modal operator's `modal()` and the headless
+`execute` path both call, so that tests drive them without an event loop. A session always ends by joining S and
+restoring the skin's positions (bit for bit) and the transforms it moved — on Esc, on an error, and when Blender
+loads a file, undoes, or disables the extension (stop_all, from the handlers registered here).
+"""
+
+import time
+
+import numpy as np
+
+import bpy
+
+from ..core.errors import MimeticError
+
+DISPLAY_HZ = 60.0
+KEYFRAME_S = 1.0 / 30.0
+_sessions = []          # running PreviewSessions (stop_all ends them)
+
+
+class Applier:
+    """Writes interpolated frames onto the head: skin positions (rest + displacement) through the fast paths, the
+    mandible's channels (jaw rotation and slide) and the skin object's rotation (head motion) about the pivot.
+
+    The skin's own positions are saved on creation and written back by restore(). With shape keys the frame goes into
+    the reference key while the other keys are muted (Blender shows keys, not vertex positions), and both are put
+    back on restore."""
+
+    def __init__(self, skin, rest, head):
+        from ..core.speech import head_pivot
+        from .scene import head_objects
+
+        self.skin = skin
+        self.mesh = skin.data
+        n = len(self.mesh.vertices)
+        self.rest = np.ascontiguousarray(rest, np.float32).reshape(n, 3)
+        self.buffer = np.empty((n, 3), np.float32)
+        key = self.mesh.shape_keys
+        self.key_block = key.reference_key if key is not None else None
+        self.saved = np.empty(3 * n, np.float32)
+        if self.key_block is not None:
+            self.key_block.points.foreach_get("co", self.saved)
+            self.muted = [(kb.name, kb.mute) for kb in key.key_blocks if kb != self.key_block]
+            for kb in key.key_blocks:
+                if kb != self.key_block:
+                    kb.mute = True
+        else:
+            self.mesh.attributes["position"].data.foreach_get("vector", self.saved)
+            self.muted = []
+        self.jaw = head_objects(skin).get("MANDIBLE")
+        self.saved_jaw = (tuple(self.jaw.rotation_euler), tuple(self.jaw.location), self.jaw.rotation_mode) \
+            if self.jaw is not None else None
+        self.saved_skin = (tuple(skin.location), tuple(skin.rotation_euler), skin.rotation_mode,
+                           skin.matrix_basis.copy())
+        self.pivot = head_pivot(head)
+        self.head_motion = False
+        if self.jaw is not None:
+            self.jaw.rotation_mode = 'XYZ'
+
+    def apply(self, displacement, params):
+        """displacement: (n, 3) float32 metres; params: core.worker.COMPONENTS values."""
+        np.add(self.rest, displacement, out=self.buffer)
+        flat = self.buffer.ravel()
+        if self.key_block is not None:
+            self.key_block.points.foreach_set("co", flat)
+        else:
+            self.mesh.attributes["position"].data.foreach_set("vector", flat)
+        self.mesh.update()
+        if self.jaw is not None:
+            self.jaw.rotation_euler[0] = float(params[0])
+        if params[2] or params[3] or params[4] or self.head_motion:
+            self.head_motion = True
+            self._head(params[2:5])
+
+    def _head(self, rotation):
+        from mathutils import Euler, Matrix, Vector
+
+        p = Vector(self.pivot)
+        R = Euler((float(rotation[0]), float(rotation[1]), float(rotation[2])), 'XYZ').to_matrix().to_4x4()
+        self.skin.matrix_basis = self.saved_skin[3] @ Matrix.Translation(p) @ R @ Matrix.Translation(-p)
+
+    def restore(self):
+        if self.key_block is not None:
+            self.key_block.points.foreach_set("co", self.saved)
+            key = self.mesh.shape_keys
+            for name, mute in self.muted:
+                kb = key.key_blocks.get(name)
+                if kb is not None:
+                    kb.mute = mute
+        else:
+            self.mesh.attributes["position"].data.foreach_set("vector", self.saved)
+        self.mesh.update()
+        if self.jaw is not None:
+            rot, loc, mode = self.saved_jaw
+            self.jaw.rotation_mode = mode
+            self.jaw.rotation_euler = rot
+            self.jaw.location = loc
+        loc, rot, mode, _ = self.saved_skin
+        self.skin.rotation_mode = mode
+        self.skin.location = loc
+        self.skin.rotation_euler = rot
+
+
+class PreviewSession:
+    """One running preview of one head. source: "sliders" (the head's pose properties, read at every tick) or
+    "line" (the Speech panel's line: its curves). ring_size: key frames in the ring (4..64, default 16);
+    keyframe_s: simulated seconds per key frame; slow_s: extra wall seconds per key frame on S (tests, benchmark)."""
+
+    def __init__(self, skin, source="sliders", ring_size=16, keyframe_s=KEYFRAME_S, blink=False, head_motion=False,
+                 seed=0, slow_s=0.0, scene=None, curves=None):
+        from ..core.engine import Engine
+        from ..core.eyelids import build_eyelids
+        from ..core.ring import KeyFrameRing
+        from ..core.interpolation import Interpolator
+        from ..core.worker import COMPONENTS, CurveInputs, LiveInputs, SimulationWorker
+        from . import pose
+        from .muscles import muscle_objects
+
+        if not muscle_objects(skin):
+            raise MimeticError(f"head '{skin.name}' has no muscles: run Build Muscles first")
+        if any(s.skin == skin for s in _sessions):
+            raise MimeticError(f"head '{skin.name}' is already being previewed")
+        _, drive, _, head = pose.engine_for(skin)
+        # The preview's own engine: the cached one serves posing in the main thread.
+        self.engine = Engine(head, drive)
+        self.skin = skin
+        self.source = source
+        if source == "line":
+            if curves is None:
+                raise MimeticError("preview: a line needs its curves (bake or load one first)")
+            self.inputs = CurveInputs(curves)
+        elif source == "sliders":
+            muscles, jaw, slide = pose.pose_of(skin)
+            self.inputs = LiveInputs(muscles, jaw, slide, blink=blink, head_motion=head_motion, seed=seed)
+        else:
+            raise MimeticError(f"preview: unknown source '{source}' (known: sliders, line)")
+        eyelids = build_eyelids(head) if (blink or source == "line") else None
+        rest = self.engine.network.rest
+        self.ring = KeyFrameRing(ring_size, len(rest), len(COMPONENTS))
+        self.worker = SimulationWorker(self.engine, self.ring, self.inputs, dt=keyframe_s, eyelids=eyelids,
+                                       slow_s=slow_s)
+        self.interpolator = Interpolator(self.ring)
+        self.applier = Applier(skin, rest, head)
+        self.displayed = 0
+        self.main_s = 0.0
+        self.last = None
+        self.started = None
+        self.delay = None
+        self.ended = False
+        _sessions.append(self)
+
+    # Lifecycle ---------------------------------------------------------------------------------------------------
+    def start(self, head_start_timeout=10.0):
+        """Start S and wait for its head start (about half the ring, paper §5.3; the whole line when shorter)."""
+        self.worker.start()
+        want = max(2, self.worker.lead)
+        deadline = time.perf_counter() + head_start_timeout
+        while not self.ring.wait_for_fill(want, timeout=0.02):
+            if self.worker.finished.is_set() or time.perf_counter() > deadline:
+                break
+        if self.worker.error is not None:
+            self.stop()
+            raise MimeticError(f"preview: the simulation failed: {self.worker.error}")
+        # Render time = wall clock shifted by what S needed for its first two key frames (paper §5.3).
+        self.delay = self.worker.first_two_s or (time.perf_counter() - self.worker.t_start)
+        self.interpolator.delay = self.delay
+        self.started = time.perf_counter()
+        return self
+
+    def tick(self, now=None):
+        """One displayed frame: read the sliders (live source), sample the ring at render time, apply. Returns the
+        interpolator's result. Costs the main thread `main_s`."""
+        t0 = time.perf_counter()
+        if self.worker.error is not None:
+            raise MimeticError(f"preview: the simulation failed: {self.worker.error}")
+        if self.source == "sliders":
+            from . import pose
+            self.inputs.set(*pose.pose_of(self.skin))
+        now = t0 if now is None else now
+        result = self.interpolator.sample(now)
+        self.last = result
+        if result.started:
+            self.applier.apply(self.interpolator.displacements, self.interpolator.params)
+        self.displayed += 1
+        self.main_s += time.perf_counter() - t0
+        return result
+
+    def stop(self):
+        """Join S and restore the head exactly. Safe to call twice."""
+        if self.ended:
+            return
+        self.ended = True
+        joined = self.worker.stop()
+        try:
+            self.applier.restore()
+        except ReferenceError:
+            pass            # the head was deleted (file load): nothing to restore
+        if self in _sessions:
+            _sessions.remove(self)
+        if not joined:
+            raise MimeticError("preview: the simulation thread did not end")
+
+    # Figures -----------------------------------------------------------------------------------------------------
+    def stats(self):
+        wall = max(time.perf_counter() - (self.started or time.perf_counter()), 1e-9)
+        r = self.ring
+        return {"keyframes": self.worker.keyframes, "sim_keyframes_per_s": self.worker.keyframes / max(
+            time.perf_counter() - self.worker.t_start, 1e-9) if self.worker.t_start else 0.0,
+                "displayed": self.displayed, "display_fps": self.displayed / wall,
+                "main_ms_per_frame": 1e3 * self.main_s / max(self.displayed, 1), "ring_size": r.size,
+                "ring_fill": r.fill, "waits_sim": r.writer_waits, "waits_render": r.reader_waits,
+                "held": self.interpolator.starvations, "delay_s": self.delay,
+                "paced_s": self.worker.paced_s}
+
+    def played_out(self):
+        """A line has played to its end: S finished, nothing queued, and the last key frame is on display."""
+        return (self.worker.finished.is_set() and self.ring.fill == 0 and self.last is not None
+                and self.last.held)
+
+    def hud(self):
+        s = self.stats()
+        return (f"Mimetic Live: sim {s['sim_keyframes_per_s']:.0f} key/s · display {s['display_fps']:.0f} fps · "
+                f"ring {s['ring_fill']}/{s['ring_size']} · waits S {s['waits_sim']} R {s['waits_render']} · "
+                f"Esc to stop")
+
+
+def run_headless(skin, frames, display_hz=DISPLAY_HZ, **options):
+    """The execute path: a session shown for `frames` displayed frames at display_hz on the wall clock (a line: at
+    least until it has played out), then stopped. Returns (stats, the last frame's positions (n, 3) float32)."""
+    session = PreviewSession(skin, **options).start()
+    try:
+        period = 1.0 / display_hz
+        next_t = time.perf_counter()
+        line_end = getattr(session.inputs, "duration", float("inf"))
+        shown = 0
+        while shown < frames or (line_end != float("inf") and not session.played_out()):
+            session.tick()
+            shown += 1
+            next_t += period
+            pause = next_t - time.perf_counter()
+            if pause > 0:
+                time.sleep(pause)
+        stats = session.stats()
+        last = session.applier.buffer.copy()
+    finally:
+        session.stop()
+    return stats, last
+
+
+@bpy.app.handlers.persistent
+def stop_all(*_args):
+    """End every running preview (handlers: file load, undo; unregister). Persistent: a file load must not drop it."""
+    for s in list(_sessions):
+        try:
+            s.stop()
+        except Exception:          # noqa: BLE001 — one broken session must not keep the others running
+            if s in _sessions:
+                _sessions.remove(s)
+
+
+def register_handlers():
+    for handlers in (bpy.app.handlers.load_pre, bpy.app.handlers.undo_pre, bpy.app.handlers.redo_pre):
+        if stop_all not in handlers:
+            handlers.append(stop_all)
+
+
+def unregister_handlers():
+    stop_all()
+    for handlers in (bpy.app.handlers.load_pre, bpy.app.handlers.undo_pre, bpy.app.handlers.redo_pre):
+        while stop_all in handlers:
+            handlers.remove(stop_all)

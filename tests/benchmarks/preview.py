@@ -1,0 +1,167 @@
+"""Live preview benchmark: `python -m mimetic bench preview [--json FILE] [--png FILE]` (from a checkout).
+
+The Live Preview pipeline (addon.live: the simulation thread, the key-frame ring, the display loop at 60 Hz on the
+wall clock) on the generic head in Blender (the bpy wheel), speaking a line (the shared greasy_us1.pho, or a
+synthetic one when ../shared/data is absent), for ring sizes 4, 8, 16 and 32:
+- main_ms_per_frame: the main thread's cost per displayed frame (sample the ring, interpolate, write the skin and
+  the jaw) — median over the frames; target <= 1 ms;
+- display_fps: displayed frames per second achieved (target >= 60 — the loop asks for 60);
+- sim_keyframes_per_s: key frames the simulation wrote per second;
+- waits_sim / waits_render: blocking waits on each side in steady state (after the first second; target 0 at 16);
+and the same with the simulation slowed artificially below real time (an extra 60 ms per key frame of 33 ms), where
+the display keeps its rate by holding the last key frame (held counts those frames) instead of stalling.
+"""
+
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from tests.benchmarks.output import finish, table
+
+ROOT = Path(__file__).resolve().parents[2]
+SPEECH = ROOT.parent / "shared" / "data" / "speech"
+RING_SIZES = (4, 8, 16, 32)
+DISPLAY_HZ = 60.0
+STEADY_AFTER_S = 1.0
+SLOW_S = 0.06
+
+
+def line_curves():
+    """The curves of the line the preview speaks (2.5 s), and its name."""
+    from mimetic.core import speech
+    from mimetic.core.phone_files import read_phones
+    from mimetic.core.phones import PhoneTrack, Segment
+
+    path = SPEECH / "greasy_us1.pho"
+    if path.is_file():
+        track, name = read_phones(path), path.name
+    else:
+        phones = "sh iy hh ae d y uh r d aa r k s uw t ih n g r iy s iy w aa sh w ao t er".split()
+        segs = [Segment(i * 0.08, (i + 1) * 0.08, p, p, i + 1) for i, p in enumerate(phones)]
+        track, name = PhoneTrack(segs, "<synthetic>", "csv", len(phones) * 0.08), "synthetic line"
+    return speech.speech_curves(track, speech.SpeechOptions(fps=30.0, blink=True, head_motion=True)), name
+
+
+def run(skin, curves, ring_size, slow_s=0.0):
+    """One preview of the line at 60 Hz; figures over the whole run and in steady state."""
+    from mimetic.addon import live
+
+    session = live.PreviewSession(skin, source="line", ring_size=ring_size, curves=curves, slow_s=slow_s).start()
+    ticks = []
+    try:
+        period = 1.0 / DISPLAY_HZ
+        start = next_t = time.perf_counter()
+        steady = None
+        done = None                 # the counters when the line has played (afterwards R holds its last frame)
+        end = start + curves.times[-1] + 0.5
+        while time.perf_counter() < end:
+            t = time.perf_counter()
+            if done is None and session.worker.finished.is_set() and session.ring.fill == 0:
+                # Every key frame of the line is taken: from here on the display holds the last one by design.
+                done = (session.ring.writer_waits, session.ring.reader_waits, session.interpolator.starvations,
+                        session.worker.keyframes, t - start)
+            session.tick()
+            ticks.append(time.perf_counter() - t)
+            if steady is None and t - start >= STEADY_AFTER_S:
+                steady = (session.ring.writer_waits, session.ring.reader_waits, session.interpolator.starvations,
+                          len(ticks))
+
+            next_t += period
+            pause = next_t - time.perf_counter()
+            if pause > 0:
+                time.sleep(pause)
+        wall = time.perf_counter() - start
+        s = session.stats()
+    finally:
+        session.stop()
+    steady = steady or (0, 0, 0, 0)
+    done = done or (s["waits_sim"], s["waits_render"], s["held"], s["keyframes"], wall)
+    # Steady state: from STEADY_AFTER_S until the line has played (then the display holds its last frame by design).
+    return {"ring_size": ring_size, "slow_s_per_keyframe": slow_s, "frames": len(ticks),
+            "main_ms_per_frame": 1e3 * float(np.median(ticks)), "main_ms_p95": 1e3 * float(np.percentile(ticks, 95)),
+            "display_fps": len(ticks) / wall, "sim_keyframes_per_s": done[3] / max(done[4] + s["delay_s"], 1e-9),
+            "waits_sim": done[0] - steady[0], "waits_render": done[1] - steady[1], "held": done[2] - steady[2],
+            "waits_sim_total": s["waits_sim"], "waits_render_total": s["waits_render"], "delay_s": s["delay_s"]}
+
+
+def main(args):
+    import bpy
+
+    import mimetic
+    from mimetic.addon.muscles import build_muscles
+    from mimetic.addon.scene import head_root_of, write_head
+    from mimetic.core.scan import generic_head
+
+    t_start = time.perf_counter()
+    report = {"machine": {"python": platform.python_version(), "processor": platform.processor() or platform.machine(),
+                          "cpus": os.cpu_count(), "load_avg": list(os.getloadavg())}}
+    mimetic.register()
+    try:
+        bpy.ops.wm.read_homefile(use_empty=True)
+        skin = head_root_of(write_head(generic_head()))
+        build_muscles(skin)
+        curves, name = line_curves()
+        report["line"] = {"name": name, "seconds": float(curves.times[-1]), "vertices": len(skin.data.vertices)}
+        print(f"mimetic bench preview — {name}, {curves.times[-1]:.2f} s, generic head", flush=True)
+        run(skin, curves, 16)                      # warm-up: engine, kernels
+        rows = []
+        for slow in (0.0, SLOW_S):
+            for size in RING_SIZES:
+                rows.append(run(skin, curves, size, slow))
+                r = rows[-1]
+                print(f"  ring {size:2d}{' slowed' if slow else '       '}: {r['display_fps']:.0f} fps, "
+                      f"{r['main_ms_per_frame']:.3f} ms/frame, {r['sim_keyframes_per_s']:.0f} key/s, waits S "
+                      f"{r['waits_sim']} R {r['waits_render']}", flush=True)
+    finally:
+        bpy.ops.wm.read_homefile(use_empty=True)
+        mimetic.unregister()
+    report["runs"] = rows
+    cols = [("ring_size", 9, "{:d}"), ("slow_s_per_keyframe", 9, "{:.2f}"), ("frames", 6, "{:d}"),
+            ("main_ms_per_frame", 10, "{:.3f}"), ("main_ms_p95", 9, "{:.3f}"), ("display_fps", 8, "{:.1f}"),
+            ("sim_keyframes_per_s", 10, "{:.1f}"), ("waits_sim", 9, "{:d}"), ("waits_render", 12, "{:d}"),
+            ("held", 6, "{:d}")]
+    print("\n" + table(rows, cols, "live preview, generic head, 60 Hz display loop (steady state: after 1 s)"))
+    at16 = next(r for r in rows if r["ring_size"] == 16 and not r["slow_s_per_keyframe"])
+    slowed = [r for r in rows if r["slow_s_per_keyframe"]]
+    report["targets"] = {
+        "main_ms_per_frame <= 1 (every ring size)": all(r["main_ms_per_frame"] <= 1.0 for r in rows),
+        "display_fps >= 60 (every run)": all(r["display_fps"] >= 59.0 for r in rows),
+        "no waits in steady state at ring size 16": at16["waits_sim"] == 0 and at16["waits_render"] == 0,
+        "slowed simulation: display keeps its rate by holding": all(r["display_fps"] >= 59.0 and r["held"] > 0
+                                                                    for r in slowed),
+    }
+    finish(report, args, t_start, lambda path: plot(path, rows))
+    return 0
+
+
+def plot(path, rows):
+    """Bars: main-thread ms per frame and display fps per ring size, normal and slowed."""
+    import cv2
+
+    w, h = 760, 360
+    img = np.full((h, w, 3), 255, np.uint8)
+    cv2.putText(img, "main-thread ms/frame (blue) and display fps/60 (green), per ring size", (20, 28),
+                cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 1, cv2.LINE_AA)
+    x = 40
+    for r in rows:
+        ms = min(r["main_ms_per_frame"], 2.0) / 2.0
+        fps = min(r["display_fps"] / 60.0, 1.2) / 1.2
+        cv2.rectangle(img, (x, h - 60 - int(ms * 240)), (x + 30, h - 60), (200, 90, 40), -1)
+        cv2.rectangle(img, (x + 34, h - 60 - int(fps * 240)), (x + 64, h - 60), (60, 160, 60), -1)
+        label = f"{r['ring_size']}{'s' if r['slow_s_per_keyframe'] else ''}"
+        cv2.putText(img, label, (x + 14, h - 38), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+        x += 88
+    cv2.imwrite(path, img)
+
+
+if __name__ == "__main__":
+    import argparse
+
+    p = argparse.ArgumentParser()
+    p.add_argument("--json")
+    p.add_argument("--png")
+    sys.exit(main(p.parse_args()))

@@ -1,0 +1,123 @@
+"""Live Preview in Blender without an event loop: the execute path ends on the same pose as the engine run directly
+for the same inputs, stopping restores the head bit for bit (with and without shape keys), the simulation thread
+is joined on stop, on file load and on unregister, the sliders reach the running simulation, and the CLI."""
+
+import json
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+import bpy
+
+from mimetic.addon import live
+from mimetic.addon.scene import head_objects
+from mimetic.core.phones import PhoneTrack, Segment
+from tests.conftest import ROOT
+
+
+def positions(skin):
+    co = np.empty(3 * len(skin.data.vertices), np.float32)
+    skin.data.attributes["position"].data.foreach_get("vector", co)
+    return co
+
+
+def line(phones="sil m aa p iy uw sil", step=0.1):
+    from mimetic.core import speech
+
+    segs = [Segment(i * step, (i + 1) * step, p, p, i + 1) for i, p in enumerate(phones.split())]
+    track = PhoneTrack(segs, "<test>", "csv", len(segs) * step)
+    return speech.speech_curves(track, speech.SpeechOptions(fps=30.0, blink=False, head_motion=False))
+
+
+def test_the_execute_path_ends_on_the_engine_run_directly(skin):
+    from mimetic.addon import pose
+    from mimetic.core.engine import Engine
+    from mimetic.core.worker import CurveInputs, direct_run
+
+    curves = line()
+    before = positions(skin)
+    stats, last = live.run_headless(skin, 10, source="line", ring_size=8, curves=curves)
+    assert stats["keyframes"] == int(round(curves.times[-1] * 30)) + 1
+    _, drive, _, head = pose.engine_for(skin)
+    x, comps = direct_run(Engine(head, drive), CurveInputs(curves), stats["keyframes"], dt=live.KEYFRAME_S)
+    assert np.abs(last.astype(np.float64) - x[-1]).max() < 2e-6          # float32 positions and displacements
+    assert np.array_equal(positions(skin), before)                       # and the head is back as it was
+    assert stats["displayed"] >= 10 and stats["waits_render"] >= 0
+
+
+def test_stopping_restores_the_skin_the_jaw_and_muted_keys_bit_for_bit(skin):
+    skin.shape_key_add(name="Basis", from_mix=False)
+    frown = skin.shape_key_add(name="Frown", from_mix=False)
+    frown.mute = False
+    jaw = head_objects(skin)["MANDIBLE"]
+    jaw.rotation_euler = (0.01, 0.0, 0.0)
+    jaw_before = tuple(jaw.rotation_euler)
+    ref = np.empty(3 * len(skin.data.vertices), np.float32)
+    skin.data.shape_keys.reference_key.points.foreach_get("co", ref)
+    skin.mimetic.jaw_rotation = 0.2             # the sliders open the jaw while the preview runs
+    session = live.PreviewSession(skin, source="sliders", ring_size=8).start()
+    for _ in range(20):
+        session.tick()
+        time.sleep(1 / 60)
+    moved = np.empty_like(ref)
+    skin.data.shape_keys.reference_key.points.foreach_get("co", moved)
+    assert np.abs(moved - ref).max() > 1e-4 and jaw.rotation_euler.x == pytest.approx(0.2, abs=1e-3)
+    assert skin.data.shape_keys.key_blocks["Frown"].mute
+    session.stop()
+    after = np.empty_like(ref)
+    skin.data.shape_keys.reference_key.points.foreach_get("co", after)
+    assert np.array_equal(after, ref) and not skin.data.shape_keys.key_blocks["Frown"].mute
+    assert tuple(jaw.rotation_euler) == jaw_before
+    assert not session.worker.alive
+
+
+def test_the_sliders_reach_the_running_simulation(skin):
+    session = live.PreviewSession(skin, source="sliders", ring_size=16).start()
+    try:
+        for _ in range(10):
+            session.tick()
+            time.sleep(1 / 60)
+        still = session.applier.buffer.copy()
+        skin.mimetic.auto_pose = False
+        for obj in skin.children_recursive:
+            if obj.mimetic.muscle.name == "zygomaticus_major_L":
+                obj.mimetic.muscle.contraction = 1.0
+        t_end = time.perf_counter() + 1.5
+        while time.perf_counter() < t_end:
+            session.tick()
+            time.sleep(1 / 60)
+        assert np.linalg.norm(session.applier.buffer - still, axis=1).max() > 1e-3
+    finally:
+        session.stop()
+
+
+def test_file_load_and_unregister_join_the_thread(skin):
+    session = live.PreviewSession(skin, source="sliders", ring_size=8).start()
+    session.tick()
+    bpy.ops.wm.read_homefile(use_empty=True)          # load_pre: stop_all
+    assert session.ended and not session.worker.alive and not live._sessions
+
+
+def test_the_operator_runs_headless_and_leaves_the_head_as_it_was(skin):
+    before = positions(skin)
+    assert bpy.ops.mimetic.live_preview(frames=20, ring_size=8) == {'FINISHED'}
+    assert np.array_equal(positions(skin), before) and not live._sessions
+
+
+def test_a_slowed_simulation_is_held_not_waited_for(skin):
+    curves = line("sil aa iy uw aa sil", 0.12)
+    stats, _ = live.run_headless(skin, 30, source="line", ring_size=8, curves=curves, slow_s=0.05)
+    assert stats["display_fps"] > 45 and stats["held"] > 0
+
+
+def test_preview_cli_writes_its_figures(tmp_path, shared_data):
+    out = tmp_path / "preview.json"
+    run = subprocess.run([sys.executable, "-m", "mimetic", "preview", "--phonemes",
+                          str(shared_data / "speech" / "hello_us1.pho"), "--frames", "30", "--json", str(out)],
+                         capture_output=True, text=True, cwd=ROOT.parent, timeout=600)
+    assert run.returncode == 0, run.stderr[-3000:]
+    stats = json.loads(out.read_text())
+    assert stats["displayed"] >= 30 and stats["keyframes"] >= 45 and stats["main_ms_per_frame"] > 0

@@ -1,0 +1,16 @@
+"""Fixtures of the core tests: the default generic head and its fitted muscle drive, built once per session (the head
+takes ~15 s). Treat both as read-only."""
+
+import pytest
+
+
+@pytest.fixture(scope="session")
+def head():
+    from mimetic.core.scan import generic_head
+    return generic_head()
+
+
+@pytest.fixture(scope="session")
+def drive(head):
+    from mimetic.core.muscle_drive import build_drive
+    return build_drive(head)
