@@ -258,14 +258,15 @@ def plan_bake(skin, source, mode="exact", keys=16, start_frame=1, seed=0, blink=
     report["mouth"] = speech.mouth_checks(head, perf)
     D = perf.displacements
     t = time.perf_counter()
-    report["compressed_table"] = bake.compression_table(D)
+    svd = bake.decompose(D)
+    report["compressed_table"] = bake.compression_table(D, svd=svd)
     stages["compression_table_s"] = time.perf_counter() - t
     t = time.perf_counter()
     if mode == "exact":
         basis, weights, names = None, None, [f"f{i:04d}" for i in range(curves.frames)]
         report.update(rms_mm=0.0, max_mm=0.0)
     elif mode == "compressed":
-        c = bake.compress(D, int(keys))
+        c = bake.compress(D, int(keys), svd)
         basis, weights, names = c.basis, c.weights, [f"svd{k:02d}" for k in range(c.keys)]
         report.update(rms_mm=c.rms_mm, max_mm=c.max_mm, keys=c.keys)
     else:

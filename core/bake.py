@@ -58,41 +58,50 @@ def frame_error(approx, exact):
     return float(np.sqrt(np.mean(d * d)) * 1e3), float(d.max() * 1e3)
 
 
-def compress(displacements, keys):
-    """Truncated SVD of (frames, n, 3) metre displacements into `keys` shape keys (fewer when the frames span less).
-    Returns a Compression."""
+def decompose(displacements):
+    """The thin SVD of (frames, n, 3) metre displacements as (U, S, Vt, wall_s): one decomposition serves every K."""
     D = np.asarray(displacements, np.float64)
     if D.ndim != 3 or D.shape[2] != 3:
         raise MimeticError(f"bake: displacements must be (frames, n, 3), got {D.shape}")
+    t = time.perf_counter()
+    U, S, Vt = np.linalg.svd(D.reshape(len(D), -1), full_matrices=False)
+    return U, S, Vt, time.perf_counter() - t
+
+
+def compress(displacements, keys, svd=None):
+    """Truncated SVD of (frames, n, 3) metre displacements into `keys` shape keys (fewer when the frames span less).
+    svd: decompose(displacements), when already made. Returns a Compression (wall_s: the decomposition's time plus
+    this truncation's)."""
+    D = np.asarray(displacements, np.float64)
     keys = int(keys)
     if keys < 1:
         raise MimeticError(f"bake: the number of shape keys must be at least 1, got {keys}")
-    frames, n, _ = D.shape
+    U, S, Vt, svd_s = svd if svd is not None else decompose(D)
     t = time.perf_counter()
-    A = D.reshape(frames, 3 * n)
-    # The thin SVD of the small side: frames × frames Gram matrix when frames < 3n (always, for speech).
-    U, S, Vt = np.linalg.svd(A, full_matrices=False)
-    k = min(keys, int(np.sum(S > S[0] * 1e-12)) if len(S) and S[0] > 0 else 0)
-    k = max(k, 1) if len(S) else 0
+    frames, n, _ = D.shape
+    rank = int(np.sum(S > S[0] * 1e-12)) if len(S) and S[0] > 0 else 0
+    k = min(keys, max(rank, 1)) if len(S) else 0
     W = U[:, :k] * S[:k]
     B = Vt[:k]
     # Scale each key so that its weights fill [-1, 1]; the product is unchanged.
     peak = np.maximum(np.abs(W).max(axis=0), 1e-300) if k else np.ones(0)
     W = W / peak
     B = B * peak[:, None]
-    wall = time.perf_counter() - t
     basis = B.reshape(k, n, 3)
+    wall = svd_s + time.perf_counter() - t
     rms, mx = frame_error(blend(basis, W), D)
     total = float(np.sum(S * S))
     energy = float(np.sum(S[:k] ** 2) / total) if total > 0 else 1.0
     return Compression(basis, W, rms, mx, wall, energy)
 
 
-def compression_table(displacements, key_counts=KEY_COUNTS):
-    """Rows {keys, rms_mm, max_mm, wall_s, energy} for each K: the compressed mode's error against time."""
+def compression_table(displacements, key_counts=KEY_COUNTS, svd=None):
+    """Rows {keys, keys_asked, rms_mm, max_mm, wall_s, energy} for each K from one SVD: the compressed mode's error
+    against time (wall_s: the decomposition plus that truncation)."""
+    svd = svd if svd is not None else decompose(displacements)
     rows = []
     for k in key_counts:
-        c = compress(displacements, k)
+        c = compress(displacements, k, svd)
         rows.append({"keys": c.keys, "keys_asked": int(k), "rms_mm": c.rms_mm, "max_mm": c.max_mm,
                      "wall_s": c.wall_s, "energy": c.energy})
     return rows

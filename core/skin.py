@@ -81,7 +81,7 @@ class Material:
     muscle_stiffness: float = 100.0
     gap: float = 0.0005
     max_edge_factor: float = 2.0
-    mass_scaling_step: float | None = 7.0e-4
+    mass_scaling_step: float | None = 1.0e-3
     mass_scaling_budget: float = 0.02
 
     def __post_init__(self):

@@ -96,7 +96,9 @@ def speech_curves(track, options=None):
         raise MimeticError(f"{track.source or 'speech'}: no phones to speak")
     duration = max(float(track.duration), float(track.segments[-1].end))
     times = frame_times(duration, options.fps)
-    table = coarticulation.load_articulation(options.articulation)
+    # The shipped table is parsed once (and again only when the file changes); a user's table on each call.
+    table = (coarticulation.default_articulation() if options.articulation is None
+             else coarticulation.load_articulation(options.articulation))
     values = coarticulation.curves(track.segments, times, table)
     blink = noise.blink_curve(times, options.seed) if options.blink else np.zeros(len(times))
     head = noise.head_motion(times, options.seed) if options.head_motion else np.zeros((len(times), 3))
@@ -196,6 +198,7 @@ def mouth_checks(head, perf):
 
     out = {}
     try:
+        head = mouth.mouth_of(head)      # the lips found once; every measure takes the Mouth
         neutral = frames[0]
         out["lip_gap_mm"] = [{"phone": p, "t": t, "value": 1e3 * float(mouth.lip_gap(head, frames[f]))}
                              for p, f, t in centres(BILABIALS)]

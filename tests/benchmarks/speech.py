@@ -2,8 +2,8 @@
 
 For the shared sentences (../shared/data/speech: MBROLA .pho with its WAV, HTK .lab, MFA TextGrid) and a ~10 s text
 spoken by espeak-ng, on the generic head in Blender (the bpy wheel):
-(a) wall time per stage — TTS or parsing, coarticulation, simulation (the engine driven at 24 fps), bake (the
-    compressed shape keys written into Blender) — and the real-time factor end to end after a warm-up
+(a) wall time per stage — TTS or parsing, coarticulation, simulation (the engine driven at 24 fps), bake (one
+    SVD, the K = 4..32 error table the report carries, the K = 16 shape keys written into Blender) — and the real-time factor end to end after a warm-up
     (audio seconds / wall seconds; target >= 5 on one core). The JIT's cold compile is measured apart, in a fresh
     interpreter with an empty numba cache.
 (b) the compressed mode's error against time: K = 4, 8, 16, 32 shape keys, RMS and max vertex error (mm) against
@@ -69,9 +69,9 @@ def run_one(skin, loader, mode="compressed", keys=16):
     total = time.perf_counter() - t0
     s = report["stages_s"]
     stages = {"front_s": front, "coarticulation_s": s["coarticulation_s"], "simulate_s": s["simulate_s"],
-              "bake_s": s["keys_s"] + write, "compression_table_s": s["compression_table_s"]}
+              "bake_s": s["keys_s"] + s["compression_table_s"] + write}
     duration = float(plan.curves.times[-1])
-    return stages, duration, total - s["compression_table_s"], report, plan
+    return stages, duration, total, report, plan
 
 
 def main(args):
