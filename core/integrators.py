@@ -20,42 +20,24 @@ module costs only numpy.
 """
 
 import math
-import threading
 
 import numpy as np
 
 from .errors import MimeticError
+from .jit import LazyKernels
 
 METHODS = ("forward", "symplectic", "implicit")
 # No half-space: n = 0 and an offset so low that n·x >= c always holds.
 _NO_WALL = -1.0e30
 
 # --------------------------------------------------------------------------------------------------------------------
-# Numba kernels: plain functions until _compile() rebinds each name to its dispatcher (as in core.proximity), so that
-# kernels calling kernels resolve to compiled code and numba can cache them on disk.
+# Numba kernels, compiled on first use (core.jit): kernels calling kernels resolve to compiled code, cached on disk.
 
-_KERNELS = []
-_compiled = False
-_compile_lock = threading.Lock()
 # Floating-point licence: fused multiply-add, reciprocal and approximate-function forms (1/sqrt as rsqrt plus a Newton
 # step in float32), reassociation. Never 'nnan'/'ninf': the guard must see NaN and inf as they are.
 _FASTMATH = {"contract", "arcp", "afn", "reassoc"}
 
-
-def _kernel(fn):
-    _KERNELS.append(fn.__name__)
-    return fn
-
-
-def _compile():
-    global _compiled
-    with _compile_lock:
-        if not _compiled:
-            import numba
-            g = globals()
-            for name in _KERNELS:
-                g[name] = numba.njit(cache=True, nogil=True, error_model="numpy", fastmath=_FASTMATH)(g[name])
-            _compiled = True
+_kernel = LazyKernels(globals(), error_model="numpy", fastmath=_FASTMATH)
 
 
 @_kernel
@@ -565,7 +547,7 @@ class System:
     def run(self, x, v, method, h, nsub=1, cg_tol=1e-5, cg_max_iter=500):
         """Advance (x, v) in place by nsub steps of h seconds with `method` (METHODS). Returns a dict of figures
         (CG iterations and worst residual for the implicit method)."""
-        _compile()
+        _kernel.compile()
         t = self.dtype.type
         if method == "implicit":
             it, res = _implicit_kernel(int(nsub), t(h), t(self.alpha), t(self.beta), self.eps, float(cg_tol),
@@ -602,14 +584,14 @@ class System:
 
     def project(self, x, v):
         """Enforce the half-spaces on (x, v) in place; returns how many nodes moved."""
-        _compile()
+        _kernel.compile()
         return int(_project_kernel(x, v, self.wn, self.wc))
 
     # Energy ---------------------------------------------------------------------------------------------------------
     def energy(self, x, v, method="forward", h=0.0):
         """Total mechanical energy, J (float): kinetic + elastic. For symplectic Euler the quantity it conserves on a
         linear system, E + (h/2) v·f(x) (its modified energy), so that a stable run never looks like growth."""
-        _compile()
+        _kernel.compile()
         kin, pot, power = _energy_kernel(self.eps, x, v, self._f, self.first, self.sj3, self.k, self.L0, self.m,
                                          self.anchor, self.kt, self.lt, self.target, self.km)
         e = kin + pot
@@ -619,14 +601,14 @@ class System:
 
     def energies(self, x, v, h):
         """(plain, modified) energy, J: kinetic + elastic, and symplectic Euler's modified energy at step h."""
-        _compile()
+        _kernel.compile()
         kin, pot, power = _energy_kernel(self.eps, x, v, self._f, self.first, self.sj3, self.k, self.L0, self.m,
                                          self.anchor, self.kt, self.lt, self.target, self.km)
         return float(kin + pot), float(kin + pot + 0.5 * h * power)
 
     def forces(self, x):
         """(n_free, 3) float64 elastic forces at x (N) and the potential energy (J)."""
-        _compile()
+        _kernel.compile()
         work = self._implicit_arrays()
         f, kd = work[1], work[2]
         pot = _jacobian_kernel(True, self.eps, x, f, kd, self.first, self.sj3, self.k, self.kl, self.L0,
@@ -646,7 +628,7 @@ class System:
         start (or below 1e-12 N). Returns a dict: residual_N (that force), residual_rel, newton_iterations,
         cg_iterations, contacts (nodes held by their wall), converged.
         """
-        _compile()
+        _kernel.compile()
         n3 = 3 * self.n_free
         f, kd, b, dx, r, z, p, q = self._implicit_arrays()[1:]
         nrm, gf = self._jac_arrays()

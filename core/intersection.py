@@ -17,11 +17,11 @@ Faces of zero area (collinear corners) have no interior and are skipped.
 """
 
 import os
-import threading
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
+from .jit import LazyKernels
 from .proximity import _as_mesh, build_bvh
 
 # Relative tolerance for "on the plane": a signed distance below this fraction of the faces' size counts as zero.
@@ -30,28 +30,9 @@ _PLANE_EPS = 1e-12
 _DEGENERATE_SIN = 1e-12
 _MIN_CHUNK = 2048
 
-# Kernels are plain functions until _compile() rebinds them to numba dispatchers (see proximity.py for why). The small
-# vector helpers are repeated here rather than imported: numba's disk cache only notices edits to the kernel's own file.
-_KERNELS = []
-_compiled = False
-_compile_lock = threading.Lock()
-
-
-def _kernel(fn):
-    _KERNELS.append(fn.__name__)
-    return fn
-
-
-def _compile():
-    """Turn every @_kernel function of this module into a numba dispatcher (compiled at its first call, then cached)."""
-    global _compiled
-    with _compile_lock:
-        if not _compiled:
-            import numba
-            g = globals()
-            for name in _KERNELS:
-                g[name] = numba.njit(cache=True, nogil=True)(g[name])
-            _compiled = True
+# Kernels compiled on first use (core.jit). The small vector helpers are repeated here rather than imported: numba's
+# disk cache only notices edits to the kernel's own file.
+_kernel = LazyKernels(globals())
 
 
 @_kernel
@@ -324,7 +305,7 @@ def self_intersections(vertices, faces):
     v, f = _as_mesh(vertices, faces)
     if len(f) < 2:
         return np.zeros((0, 2), np.int64)
-    _compile()
+    _kernel.compile()
     # Corners are compared through one representative index per distinct position.
     _, first, inverse = np.unique(v, axis=0, return_index=True, return_inverse=True)
     cf = np.ascontiguousarray(first[inverse.reshape(-1)][f], dtype=np.int64)

@@ -9,13 +9,13 @@ importing this module costs only numpy.
 
 import math
 import os
-import threading
 from concurrent.futures import ThreadPoolExecutor
 from typing import NamedTuple
 
 import numpy as np
 
 from .errors import MimeticError
+from .jit import LazyKernels
 from .mesh import boundary_loops
 
 # Relative tolerance on barycentric coordinates in the ray test: a ray through a shared edge hits one of its faces.
@@ -47,29 +47,10 @@ class TriangleBvh(NamedTuple):
 
 
 # --------------------------------------------------------------------------------------------------------------------
-# Numba kernels. They are plain module-level functions until _compile() rebinds each name to its njit dispatcher, so
-# that kernels calling each other resolve to compiled code and numba can cache them on disk (closures do not cache).
+# Numba kernels, compiled on first use (core.jit): module-level functions, so that kernels calling each other resolve
+# to compiled code and numba can cache them on disk (closures do not cache).
 
-_KERNELS = []
-_compiled = False
-_compile_lock = threading.Lock()
-
-
-def _kernel(fn):
-    _KERNELS.append(fn.__name__)
-    return fn
-
-
-def _compile():
-    """Turn every @_kernel function of this module into a numba dispatcher (compiled at its first call, then cached)."""
-    global _compiled
-    with _compile_lock:
-        if not _compiled:
-            import numba
-            g = globals()
-            for name in _KERNELS:
-                g[name] = numba.njit(cache=True, nogil=True)(g[name])
-            _compiled = True
+_kernel = LazyKernels(globals())
 
 
 def _run_in_threads(kernel, n, *args):
@@ -541,7 +522,7 @@ def build_bvh(vertices, faces, leaf_size=4):
     vertices: (n, 3) float64, metres. faces: (m, 3) int vertex indices, m >= 1. leaf_size: faces per leaf at most.
     Returns a TriangleBvh. It stays valid as long as neither vertices nor faces change.
     """
-    _compile()
+    _kernel.compile()
     v, f = _as_mesh(vertices, faces)
     if len(f) == 0:
         raise MimeticError("cannot build a BVH over a mesh with no faces")
@@ -571,7 +552,7 @@ def closest_points(vertices, faces, points, bvh=None):
     if len(f) == 0 or q == 0:
         return closest, d2, face
     bvh = build_bvh(v, f) if bvh is None else bvh
-    _compile()
+    _kernel.compile()
     _run_in_threads(_closest_kernel, q, v, f, bvh.order, bvh.lo, bvh.hi, bvh.left, bvh.start, bvh.count, bvh.depth,
                     p, closest, d2, face)
     return closest, np.sqrt(d2), face
@@ -597,7 +578,7 @@ def ray_hits(vertices, faces, origins, directions, t_min=0.0, t_max=np.inf, bvh=
     if len(f) == 0 or q == 0:
         return t, face
     bvh = build_bvh(v, f) if bvh is None else bvh
-    _compile()
+    _kernel.compile()
     _run_in_threads(_ray_kernel, q, v, f, bvh.order, bvh.lo, bvh.hi, bvh.left, bvh.start, bvh.count, bvh.depth,
                     o, d, float(t_min), float(t_max), t, face)
     return t, face
@@ -621,7 +602,7 @@ def winding_numbers(vertices, faces, points, bvh=None):
     if len(f) == 0 or len(p) == 0:
         return out
     bvh = build_bvh(v, f) if bvh is None else bvh
-    _compile()
+    _kernel.compile()
     bstart, bcount, bedges, bcentre = _node_boundaries(v, f, bvh.order, bvh.left, bvh.start, bvh.count)
     _run_in_threads(_winding_kernel, len(p), v, f, bvh.order, bvh.lo, bvh.hi, bvh.left, bvh.start, bvh.count,
                     bvh.depth, bstart, bcount, bedges, bcentre, p, out)
