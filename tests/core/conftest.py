@@ -1,5 +1,5 @@
-"""Fixtures of the core tests: the default generic head and its fitted muscle drive, built once per session (the head
-takes ~15 s). Treat both as read-only."""
+"""Fixtures of the core tests: the default generic head, its skin network and its fitted muscle drive, built once per
+session (the head takes ~15 s). Treat them as read-only."""
 
 import pytest
 
@@ -14,3 +14,9 @@ def head():
 def drive(head):
     from mimetic.core.muscle_drive import build_drive
     return build_drive(head)
+
+
+@pytest.fixture(scope="session")
+def net(head):
+    from mimetic.core.skin import build_network
+    return build_network(head)

@@ -8,23 +8,13 @@ from mimetic.core.engine import Engine
 from mimetic.core.errors import MimeticError
 from mimetic.core.jaw import jaw_pose
 from mimetic.core.proximity import winding_numbers
-from mimetic.core.skin import MANDIBLE, build_network
+from mimetic.core.skin import MANDIBLE
 from tests.core.drives import mirror_partner, mouth_drive
 
 
 @pytest.fixture(scope="module")
-def head():
-    from mimetic.core.scan import generic_head
-    return generic_head()          # ~15 s, shared by every test module in the session
-
-
-@pytest.fixture(scope="module")
-def net(head):
-    return build_network(head)
-
-
-@pytest.fixture(scope="module")
 def drive(head):
+    """The synthetic mouth regions (tests/core/drives.py), not the conftest's fitted muscles."""
     return mouth_drive(head)
 
 

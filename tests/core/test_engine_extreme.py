@@ -21,18 +21,8 @@ JAW_OPEN = (ROTATION_RANGE[1], TRANSLATION_RANGE[1])
 
 
 @pytest.fixture(scope="module")
-def head():
-    from mimetic.core.scan import generic_head
-    return generic_head()          # ~15 s, shared by every test module in the session
-
-
-@pytest.fixture(scope="module")
-def net(head):
-    return build_network(head)
-
-
-@pytest.fixture(scope="module")
 def drive(head):
+    """The synthetic mouth regions (tests/core/drives.py), not the conftest's fitted muscles."""
     return mouth_drive(head)
 
 
