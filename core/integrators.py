@@ -3,8 +3,8 @@
 1998) that is stable at any step. Also the energy and the static equilibrium (projected Newton on the spring energy).
 
 The system (`System`) is compact: n_free moving nodes first, then the fixed nodes their springs reach (frozen skin,
-held where it is). Every spring is stored once, under its lower node, so a node's force is complete as soon as the
-loop has passed its own springs: the kernels update each node right there, in the same pass (one sweep per step).
+held where it is). Every spring is stored once, under its lower node (CSR ranges), and pushes its far end through the
+accumulator beside that node's position; the explicit kernels sweep the springs, then the nodes (see _explicit).
 
 Forces, per node i at positions y:
   springs  f_i += k (1 - L0/|d|) d,  d = y_j - y_i        (and the opposite on j)
@@ -40,95 +40,121 @@ _FASTMATH = {"contract", "arcp", "afn", "reassoc"}
 _kernel = LazyKernels(globals(), error_model="numpy", fastmath=_FASTMATH)
 
 
-@_kernel
-def _explicit_kernel(forward, nsub, h, damp, beta, eps, x, v, yf, first, sj6, k, kl, invm, anchor, kt, ktl,
-                     target, km, wn, wc):
-    """nsub explicit steps of size h. forward: forward Euler (x moves with the old velocity), else symplectic Euler
-    (x moves with the new one). damp = 1 - h α. yf: work (6 n_total), per node y = x + β v then the force
-    accumulator, side by side so that a spring's far end is one cache line. first: (n_free + 1,) uint64 spring
-    ranges per lower node; sj6: (s,) uint32, 6 × the other node."""
-    n = invm.shape[0]
-    zero = eps - eps
-    for i in range(yf.shape[0] // 6):
-        for c in range(3):
-            yf[6 * i + c] = x[3 * i + c] + beta * v[3 * i + c] if i < n else x[3 * i + c]
-            yf[6 * i + 3 + c] = zero
-    for _ in range(nsub):
-        for i in range(n):
-            i3 = 3 * i
-            i6 = 6 * i
-            yi0 = yf[i6]
-            yi1 = yf[i6 + 1]
-            yi2 = yf[i6 + 2]
-            # The accumulator already holds the pushes of the springs stored under lower nodes; add its own.
-            g0 = yf[i6 + 3]
-            g1 = yf[i6 + 4]
-            g2 = yf[i6 + 5]
-            for s in range(first[i], first[i + 1]):
-                j = sj6[s]
-                d0 = yf[j] - yi0
-                d1 = yf[j + 1] - yi1
-                d2 = yf[j + 2] - yi2
-                fs = k[s] - kl[s] / math.sqrt(d0 * d0 + d1 * d1 + d2 * d2 + eps)
-                e0 = fs * d0
-                e1 = fs * d1
-                e2 = fs * d2
-                g0 += e0
-                g1 += e1
-                g2 += e2
-                yf[j + 3] -= e0
-                yf[j + 4] -= e1
-                yf[j + 5] -= e2
-            # Node i is complete: tissue and pull springs, then its update (no later spring reads y[i] this step).
-            a0 = anchor[i3] - yi0
-            a1 = anchor[i3 + 1] - yi1
-            a2 = anchor[i3 + 2] - yi2
-            ft = kt[i] - ktl[i] / math.sqrt(a0 * a0 + a1 * a1 + a2 * a2 + eps)
-            m = km[i]
-            hm = h * invm[i]
-            u0 = v[i3]
-            u1 = v[i3 + 1]
-            u2 = v[i3 + 2]
-            v0 = u0 * damp + hm * (g0 + ft * a0 + m * (target[i3] - yi0))
-            v1 = u1 * damp + hm * (g1 + ft * a1 + m * (target[i3 + 1] - yi1))
-            v2 = u2 * damp + hm * (g2 + ft * a2 + m * (target[i3 + 2] - yi2))
-            yf[i6 + 3] = zero
-            yf[i6 + 4] = zero
-            yf[i6 + 5] = zero
-            if not forward:
-                u0 = v0
-                u1 = v1
-                u2 = v2
-            x0 = x[i3] + h * u0
-            x1 = x[i3 + 1] + h * u1
-            x2 = x[i3 + 2] + h * u2
-            n0 = wn[i3]
-            n1 = wn[i3 + 1]
-            n2 = wn[i3 + 2]
-            gap = x0 * n0 + x1 * n1 + x2 * n2 - wc[i]
-            if gap < zero:
-                x0 -= gap * n0
-                x1 -= gap * n1
-                x2 -= gap * n2
-                vn = v0 * n0 + v1 * n1 + v2 * n2
-                if vn < zero:
-                    v0 -= vn * n0
-                    v1 -= vn * n1
-                    v2 -= vn * n2
-            x[i3] = x0
-            x[i3 + 1] = x1
-            x[i3 + 2] = x2
-            v[i3] = v0
-            v[i3 + 1] = v1
-            v[i3 + 2] = v2
-            yf[i6] = x0 + beta * v0
-            yf[i6 + 1] = x1 + beta * v1
-            yf[i6 + 2] = x2 + beta * v2
-        # The fixed nodes' accumulators collect their pushes every step; nothing reads them, keep them bounded.
-        for i in range(n, yf.shape[0] // 6):
-            yf[6 * i + 3] = zero
-            yf[6 * i + 4] = zero
-            yf[6 * i + 5] = zero
+def _explicit(forward):
+    """The explicit kernel for one scheme, `forward` fixed when it compiles (a closure constant: the branch on it
+    leaves the node loop, which frees registers there; ~3 % more steps per second than a run-time flag).
+
+    Each step is two sweeps: every spring, then every node. One fused sweep (a node updated as soon as its springs
+    are done) reads memory once, but chains each node's update onto the latency of its springs' square roots and
+    divisions; with ~270 instructions per node the out-of-order window holds about two nodes, so the fused loop
+    waits on that chain. Apart, the spring sweep is independent work end to end (+10 % float64, +25 % float32 on the
+    generic head, bit-identical results)."""
+
+    def kernel(nsub, h, damp, beta, eps, x, v, yf, first, sj6, k, kl, invm, anchor, kt, ktl, target, km, wn, wc):
+        """nsub explicit steps of size h: forward Euler (x moves with the old velocity) or symplectic Euler (x moves
+        with the new one). damp = 1 - h α. yf: work (6 n_total), per node y = x + β v then the force accumulator,
+        side by side so that a spring's far end is one cache line. first: (n_free + 1,) uint64 spring ranges per
+        lower node; sj6: (s,) uint32, 6 × the other node."""
+        n = invm.shape[0]
+        zero = eps - eps
+        for i in range(yf.shape[0] // 6):
+            for c in range(3):
+                yf[6 * i + c] = x[3 * i + c] + beta * v[3 * i + c] if i < n else x[3 * i + c]
+                yf[6 * i + 3 + c] = zero
+        for _ in range(nsub):
+            for i in range(n):
+                i6 = 6 * i
+                yi0 = yf[i6]
+                yi1 = yf[i6 + 1]
+                yi2 = yf[i6 + 2]
+                # The accumulator already holds the pushes of the springs stored under lower nodes; add its own.
+                g0 = yf[i6 + 3]
+                g1 = yf[i6 + 4]
+                g2 = yf[i6 + 5]
+                for s in range(first[i], first[i + 1]):
+                    j = sj6[s]
+                    d0 = yf[j] - yi0
+                    d1 = yf[j + 1] - yi1
+                    d2 = yf[j + 2] - yi2
+                    fs = k[s] - kl[s] / math.sqrt(d0 * d0 + d1 * d1 + d2 * d2 + eps)
+                    e0 = fs * d0
+                    e1 = fs * d1
+                    e2 = fs * d2
+                    g0 += e0
+                    g1 += e1
+                    g2 += e2
+                    yf[j + 3] -= e0
+                    yf[j + 4] -= e1
+                    yf[j + 5] -= e2
+                yf[i6 + 3] = g0
+                yf[i6 + 4] = g1
+                yf[i6 + 5] = g2
+            # Every node's force is complete (y unchanged so far this step): tissue and pull springs, the update.
+            for i in range(n):
+                i3 = 3 * i
+                i6 = 6 * i
+                yi0 = yf[i6]
+                yi1 = yf[i6 + 1]
+                yi2 = yf[i6 + 2]
+                g0 = yf[i6 + 3]
+                g1 = yf[i6 + 4]
+                g2 = yf[i6 + 5]
+                a0 = anchor[i3] - yi0
+                a1 = anchor[i3 + 1] - yi1
+                a2 = anchor[i3 + 2] - yi2
+                ft = kt[i] - ktl[i] / math.sqrt(a0 * a0 + a1 * a1 + a2 * a2 + eps)
+                m = km[i]
+                hm = h * invm[i]
+                u0 = v[i3]
+                u1 = v[i3 + 1]
+                u2 = v[i3 + 2]
+                v0 = u0 * damp + hm * (g0 + ft * a0 + m * (target[i3] - yi0))
+                v1 = u1 * damp + hm * (g1 + ft * a1 + m * (target[i3 + 1] - yi1))
+                v2 = u2 * damp + hm * (g2 + ft * a2 + m * (target[i3 + 2] - yi2))
+                yf[i6 + 3] = zero
+                yf[i6 + 4] = zero
+                yf[i6 + 5] = zero
+                if not forward:
+                    u0 = v0
+                    u1 = v1
+                    u2 = v2
+                x0 = x[i3] + h * u0
+                x1 = x[i3 + 1] + h * u1
+                x2 = x[i3 + 2] + h * u2
+                n0 = wn[i3]
+                n1 = wn[i3 + 1]
+                n2 = wn[i3 + 2]
+                gap = x0 * n0 + x1 * n1 + x2 * n2 - wc[i]
+                if gap < zero:
+                    x0 -= gap * n0
+                    x1 -= gap * n1
+                    x2 -= gap * n2
+                    vn = v0 * n0 + v1 * n1 + v2 * n2
+                    if vn < zero:
+                        v0 -= vn * n0
+                        v1 -= vn * n1
+                        v2 -= vn * n2
+                x[i3] = x0
+                x[i3 + 1] = x1
+                x[i3 + 2] = x2
+                v[i3] = v0
+                v[i3 + 1] = v1
+                v[i3 + 2] = v2
+                yf[i6] = x0 + beta * v0
+                yf[i6 + 1] = x1 + beta * v1
+                yf[i6 + 2] = x2 + beta * v2
+            # The fixed nodes' accumulators collect their pushes every step; nothing reads them, keep them bounded.
+            for i in range(n, yf.shape[0] // 6):
+                yf[6 * i + 3] = zero
+                yf[6 * i + 4] = zero
+                yf[6 * i + 5] = zero
+
+    kernel.__name__ = kernel.__qualname__ = "_forward_kernel" if forward else "_symplectic_kernel"
+    return kernel
+
+
+_forward_kernel = _kernel(_explicit(True))
+_symplectic_kernel = _kernel(_explicit(False))
 
 
 @_kernel
@@ -558,9 +584,10 @@ class System:
             return {"cg_iterations": int(it), "cg_residual": float(res)}
         if method not in ("forward", "symplectic"):
             raise MimeticError(f"integrator: unknown method '{method}' (known: {', '.join(METHODS)})")
-        _explicit_kernel(method == "forward", int(nsub), t(h), t(1.0 - h * self.alpha), t(self.beta), self.eps, x, v,
-                         self._yf, self.first, self.sj6, self.k, self.kl, self.invm, self.anchor, self.kt,
-                         self.ktl, self.target, self.km, self.wn, self.wc)
+        explicit = _forward_kernel if method == "forward" else _symplectic_kernel
+        explicit(int(nsub), t(h), t(1.0 - h * self.alpha), t(self.beta), self.eps, x, v, self._yf, self.first,
+                 self.sj6, self.k, self.kl, self.invm, self.anchor, self.kt, self.ktl, self.target, self.km, self.wn,
+                 self.wc)
         return {}
 
     def _implicit_arrays(self):

@@ -180,6 +180,64 @@ def test_float32_and_float64_agree():
     assert np.max(np.abs(runs[0] - runs[1])) < 1e-6
 
 
+def numpy_explicit_step(forward, h, s, x, v):
+    """One explicit step written independently in numpy from the force definitions in core.integrators: springs
+    k (1 - L0/|d|) d at y = x + β v, tissue springs to the anchors, zero-length pulls, -α m v, then the half-space
+    projection. (n_free, 3) float64."""
+    n = s.n_free
+    X = np.asarray(x, np.float64).reshape(-1, 3)
+    V = np.asarray(v, np.float64).reshape(-1, 3)
+    Y = X + s.beta * np.where(np.arange(len(X))[:, None] < n, V, 0.0)
+    i, j = s.springs[:, 0], s.springs[:, 1]
+    d = Y[j] - Y[i]
+    fs = (s.stiffness * (1 - s.rest_length / np.linalg.norm(d, axis=1)))[:, None] * d
+    f = np.zeros_like(Y)
+    np.add.at(f, i, fs)
+    np.add.at(f, j, -fs)
+    f = f[:n]
+    a = s.anchor.reshape(-1, 3).astype(np.float64) - Y[:n]
+    la = np.linalg.norm(a, axis=1)
+    f += (s.tissue_stiffness * (1 - s.tissue_rest / la))[:, None] * a
+    f += s.pull_stiffness[:, None] * (s.target.reshape(-1, 3) - Y[:n])
+    vn = V[:n] * (1 - h * s.alpha) + h * f / s.mass[:, None]
+    xn = X[:n] + h * (V[:n] if forward else vn)
+    wn = s.wn.reshape(-1, 3).astype(np.float64)
+    gap = np.einsum("ij,ij->i", xn, wn) - s.wc
+    inside = gap < 0
+    xn[inside] -= gap[inside, None] * wn[inside]
+    into = np.minimum(np.einsum("ij,ij->i", vn, wn), 0.0)
+    vn[inside] -= into[inside, None] * wn[inside]
+    return xn, vn
+
+
+@pytest.mark.parametrize("method", ["forward", "symplectic"])
+def test_explicit_kernels_match_an_independent_numpy_step(method):
+    """An irregular network with fixed nodes, walls that some nodes start behind, pulls, tissue and Rayleigh damping:
+    the compiled sweeps (springs, then nodes) equal the numpy step to rounding, step after step."""
+    rng = np.random.default_rng(7)
+    n_free, n_fixed = 60, 12
+    pos = rng.normal(scale=0.02, size=(n_free + n_fixed, 3))
+    pairs = {tuple(sorted(p)) for p in rng.integers(0, n_free + n_fixed, size=(400, 2)) if p[0] != p[1]}
+    springs = np.array(sorted(pairs))
+    rest = np.linalg.norm(pos[springs[:, 1]] - pos[springs[:, 0]], axis=1) * rng.uniform(0.8, 1.2, len(springs))
+    normal = np.zeros((n_free, 3))
+    normal[::3] = [0.0, 0.0, 1.0]
+    offset = np.where(np.arange(n_free) % 3 == 0, 0.0, -1e31)
+    s = System(n_free, pos[n_free:], springs, rng.uniform(50, 150, len(springs)), rest,
+               rng.uniform(1e-4, 3e-4, n_free), pos[:n_free] + rng.normal(scale=1e-3, size=(n_free, 3)),
+               rng.uniform(5, 20, n_free), rng.uniform(0, 2e-3, n_free), wall_normal=normal, wall_offset=offset,
+               alpha=30.0, beta=2e-4)
+    s.set_pulls(pos[:n_free] + 2e-3, rng.uniform(0, 40, n_free) * (rng.random(n_free) < 0.5))
+    x, v = s.state(pos[:n_free] + rng.normal(scale=1e-3, size=(n_free, 3)), rng.normal(scale=0.05, size=(n_free, 3)))
+    h = 0.5 * stability.network_step_limit(s, method)
+    for _ in range(5):
+        xr, vr = numpy_explicit_step(method == "forward", h, s, x, v)
+        s.run(x, v, method, h, 1)
+        assert np.allclose(s.free(x), xr, rtol=0, atol=1e-15)
+        assert np.allclose(s.free(v), vr, rtol=1e-10, atol=1e-13)
+    assert np.all(np.einsum("ij,ij->i", s.free(x), normal) - offset >= -1e-15)
+
+
 def test_static_equilibrium_of_one_node_is_analytic():
     # A node tied to a fixed point F by a spring (k, L0) and pulled toward T by a zero-length spring km: it settles on
     # the line F-T at distance r = (k L0 + km d) / (k + km) from F, d = |T - F|.
