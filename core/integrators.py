@@ -40,6 +40,23 @@ _FASTMATH = {"contract", "arcp", "afn", "reassoc"}
 _kernel = LazyKernels(globals(), error_model="numpy", fastmath=_FASTMATH)
 
 
+@_kernel(inline="always")
+def _off_the_wall(x0, x1, x2, v0, v1, v2, n0, n1, n2, c):
+    """One node's half-space rule n·x >= c (paper §4.1, skin kept off the bone): a node past the plane is put back on
+    it and loses the velocity into it. Returns (x0, x1, x2, v0, v1, v2)."""
+    gap = x0 * n0 + x1 * n1 + x2 * n2 - c
+    if gap < 0:
+        x0 -= gap * n0
+        x1 -= gap * n1
+        x2 -= gap * n2
+        vn = v0 * n0 + v1 * n1 + v2 * n2
+        if vn < 0:
+            v0 -= vn * n0
+            v1 -= vn * n1
+            v2 -= vn * n2
+    return x0, x1, x2, v0, v1, v2
+
+
 def _explicit(forward):
     """The explicit kernel for one scheme, `forward` fixed when it compiles (a closure constant: the branch on it
     leaves the node loop, which frees registers there; ~3 % more steps per second than a run-time flag).
@@ -121,19 +138,7 @@ def _explicit(forward):
                 x0 = x[i3] + h * u0
                 x1 = x[i3 + 1] + h * u1
                 x2 = x[i3 + 2] + h * u2
-                n0 = wn[i3]
-                n1 = wn[i3 + 1]
-                n2 = wn[i3 + 2]
-                gap = x0 * n0 + x1 * n1 + x2 * n2 - wc[i]
-                if gap < zero:
-                    x0 -= gap * n0
-                    x1 -= gap * n1
-                    x2 -= gap * n2
-                    vn = v0 * n0 + v1 * n1 + v2 * n2
-                    if vn < zero:
-                        v0 -= vn * n0
-                        v1 -= vn * n1
-                        v2 -= vn * n2
+                x0, x1, x2, v0, v1, v2 = _off_the_wall(x0, x1, x2, v0, v1, v2, wn[i3], wn[i3 + 1], wn[i3 + 2], wc[i])
                 x[i3] = x0
                 x[i3 + 1] = x1
                 x[i3 + 2] = x2
@@ -425,19 +430,7 @@ def _implicit_kernel(nsub, h, alpha, beta, eps, tol, max_iter, x, v, y, f, kd, b
             x0 = x[i3] + h * v0
             x1 = x[i3 + 1] + h * v1
             x2 = x[i3 + 2] + h * v2
-            n0 = wn[i3]
-            n1 = wn[i3 + 1]
-            n2 = wn[i3 + 2]
-            gap = x0 * n0 + x1 * n1 + x2 * n2 - wc[i]
-            if gap < 0:
-                x0 -= gap * n0
-                x1 -= gap * n1
-                x2 -= gap * n2
-                vn = v0 * n0 + v1 * n1 + v2 * n2
-                if vn < 0:
-                    v0 -= vn * n0
-                    v1 -= vn * n1
-                    v2 -= vn * n2
+            x0, x1, x2, v0, v1, v2 = _off_the_wall(x0, x1, x2, v0, v1, v2, wn[i3], wn[i3 + 1], wn[i3 + 2], wc[i])
             x[i3] = x0
             x[i3 + 1] = x1
             x[i3 + 2] = x2
@@ -453,14 +446,11 @@ def _project_kernel(x, v, wn, wc):
     moved = 0
     for i in range(wc.shape[0]):
         i3 = 3 * i
-        gap = x[i3] * wn[i3] + x[i3 + 1] * wn[i3 + 1] + x[i3 + 2] * wn[i3 + 2] - wc[i]
-        if gap < 0:
+        x0, x1, x2 = x[i3], x[i3 + 1], x[i3 + 2]
+        x[i3], x[i3 + 1], x[i3 + 2], v[i3], v[i3 + 1], v[i3 + 2] = _off_the_wall(
+            x0, x1, x2, v[i3], v[i3 + 1], v[i3 + 2], wn[i3], wn[i3 + 1], wn[i3 + 2], wc[i])
+        if x[i3] != x0 or x[i3 + 1] != x1 or x[i3 + 2] != x2:
             moved += 1
-            vn = v[i3] * wn[i3] + v[i3 + 1] * wn[i3 + 1] + v[i3 + 2] * wn[i3 + 2]
-            for c in range(3):
-                x[i3 + c] -= gap * wn[i3 + c]
-                if vn < 0:
-                    v[i3 + c] -= vn * wn[i3 + c]
     return moved
 
 

@@ -10,6 +10,9 @@ one and numba can cache both on disk. Usage in a module:
     @_kernel
     def _step(...): ...
 
+    @_kernel(inline="always")        # options of its own: inlined where it is called, at numba's level
+    def _rule(...): ...
+
     def public(...):
         _kernel.compile()
         return _step(...)
@@ -29,8 +32,14 @@ class LazyKernels:
         self._lock = threading.Lock()
         self.compiled = False
 
-    def __call__(self, fn):
-        self._names.append(fn.__name__)
+    def __call__(self, fn=None, **options):
+        """Record fn (as @_kernel), or with options of its own (as @_kernel(inline="always"))."""
+        if fn is None:
+            return lambda f: self._record(f, options)
+        return self._record(fn, {})
+
+    def _record(self, fn, options):
+        self._names.append((fn.__name__, options))
         return fn
 
     def compile(self):
@@ -40,6 +49,6 @@ class LazyKernels:
             if not self.compiled:
                 import numba
                 ns = self._namespace
-                for name in self._names:
-                    ns[name] = numba.njit(**self._options)(ns[name])
+                for name, options in self._names:
+                    ns[name] = numba.njit(**{**self._options, **options})(ns[name])
                 self.compiled = True
