@@ -45,6 +45,8 @@ JAW_WALL_REUSE = (0.05, 0.002)
 # A node that slides this far (m) along its wall gets a new one from the bone under it: a tangent plane stands for
 # a curved bone only nearby.
 WALL_REFRESH = 0.004
+# Nodes resting this close to the teeth (m) are checked each frame for having got into them (lips move ~1 cm).
+TEETH_REACH = 0.015
 # Rounds of the static solve with refreshed walls.
 STATIC_WALL_ROUNDS = 4
 # A node counts as back at rest (and may be frozen) within these.
@@ -122,7 +124,7 @@ class Engine:
         self.time = 0.0
         self._x = net.rest.copy()
         self._v = np.zeros_like(self._x)
-        self._att = Attachments(net.anchor.copy(), net.normal.copy(), net.rest.copy(), net.anchor.copy(),
+        self._att = Attachments(net.anchor.copy(), net.normal.copy(), net.rest.copy(), net.wall.copy(),
                                 np.zeros(net.n, bool))
         self._target = net.rest.copy()
         self._km = np.zeros(net.n)
@@ -133,7 +135,10 @@ class Engine:
         self._near_mandible = (net.bone == MANDIBLE) | (net.bone == DEEP)
         self._walled = net.simulated & (net.gap > NO_WALL_GAP)
         self._has_bones = "cranium" in head.parts or "mandible" in head.parts
+        self._has_teeth = self._has_bones and ("teeth_upper" in head.parts or "teeth_lower" in head.parts)
         self._bones = {}                # role -> (vertices head frame, faces, BVH, vertex normals), built on demand
+        self._fans = {}                 # role -> its BVH's winding-number boundary fans, built on demand
+        self._teeth_near = None         # see _near_teeth
         self._grown = {}                # needed-node mask -> grown region (the same muscles come on again and again)
         self._pushed_cache = None       # (rotation, translation, nodes, walls, normals) found for a jaw pose
         self._active = np.zeros(0, np.int64)
@@ -206,7 +211,7 @@ class Engine:
         not carry it. reuse: keep those nodes and walls while the jaw stays within JAW_WALL_REUSE of where they were
         found (carried by the mandible meanwhile)."""
         net = self.network
-        att = Attachments(net.anchor.copy(), net.normal.copy(), net.rest.copy(), net.anchor.copy(),
+        att = Attachments(net.anchor.copy(), net.normal.copy(), net.rest.copy(), net.wall.copy(),
                           np.zeros(net.n, bool))
         if not self._has_mandible or pose.is_rest:
             return att
@@ -214,7 +219,7 @@ class Engine:
         att.anchor[on] = pose.move_points(net.anchor[on])
         att.shear[on] = pose.move_points(net.rest[on])
         att.normal[on] = pose.move_normals(net.normal[on])
-        att.wall[on] = att.anchor[on]
+        att.wall[on] = pose.move_points(net.wall[on])       # on the mandible or the lower teeth it carries
         cache = self._pushed_cache if reuse else None
         if cache is not None and abs(cache[0] - pose.rotation) < JAW_WALL_REUSE[0] and \
                 abs(cache[1] - pose.translation) < JAW_WALL_REUSE[1]:
@@ -246,15 +251,19 @@ class Engine:
         empty = (np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3)))
         if len(idx) == 0:
             return empty
-        # First the mandible alone, in its rest place (one BVH for every pose); then, for the few it comes near, the
-        # wall from whichever bone is nearer.
+        # First the mandible and its lower teeth alone, in their rest place (one BVH for every pose); then, for the
+        # few they come near, the wall from whichever solid is nearer.
         T = pose.head["mandible"]
         Ti = np.linalg.inv(T)
-        _, d, _ = closest_points(mv, mf, x[idx] @ Ti[:3, :3].T + Ti[:3, 3], bvh=bvh)
+        p = x[idx] @ Ti[:3, :3].T + Ti[:3, 3]
+        _, d, _ = closest_points(mv, mf, p, bvh=bvh)
+        if "teeth_lower" in self.head.parts:
+            tv, tf, tbvh, _ = self._bone("teeth_lower")
+            d = np.minimum(d, closest_points(tv, tf, p, bvh=tbvh)[1])
         idx = idx[(d < JAW_WALL_REACH) | (net.bone[idx] == DEEP)]
         if len(idx) == 0:
             return empty
-        wall, normal, role, dist = self._nearest_bone_walls(pose, x[idx])
+        wall, normal, role, dist = self._nearest_bone_walls(pose, x[idx], idx)
         take = (role == 1) & ((dist < JAW_WALL_REACH) | (net.bone[idx] == DEEP))   # negative dist: inside
         wall, normal = wall[take], normal[take]
         back = wall @ Ti[:3, :3].T + Ti[:3, 3]
@@ -263,7 +272,8 @@ class Engine:
         return idx[take], back, normal_back
 
     def _bone(self, role):
-        """(vertices (k, 3) head frame at rest, faces, BVH, vertex normals (k, 3)) of a bone, built once."""
+        """(vertices (k, 3) head frame at rest, faces, BVH, vertex normals (k, 3)) of a bone or the teeth, built
+        once."""
         from .mesh import vertex_normals
         from .proximity import build_bvh
 
@@ -273,24 +283,54 @@ class Engine:
             self._bones[role] = (v, part.faces, build_bvh(v, part.faces), vertex_normals(v, part.faces))
         return self._bones[role]
 
-    def _inside_bone(self, pose, points):
-        """(k,) bool: points (k, 3) inside the cranium or the mandible in `pose` (generalized winding number)."""
-        from .proximity import winding_numbers
+    def _near_teeth(self):
+        """(n,) bool, built once: nodes the teeth may wall whose rest place is within TEETH_REACH of them — the only
+        ones checked for getting into the teeth while the skin moves."""
+        if self._teeth_near is None:
+            from .proximity import closest_points
+
+            net = self.network
+            near = np.zeros(net.n, bool)
+            ask = np.nonzero(~net.no_teeth & self._walled)[0] if self._has_teeth else np.zeros(0, np.int64)
+            for role in ("teeth_upper", "teeth_lower"):
+                if role in self.head.parts and len(ask):
+                    v, f, bvh, _ = self._bone(role)
+                    near[ask] |= closest_points(v, f, net.rest[ask], bvh=bvh)[1] < TEETH_REACH
+            self._teeth_near = near
+        return self._teeth_near
+
+    def _inside_solid(self, pose, points, nodes, bones=True):
+        """(k,) bool: nodes (k,) now at points (k, 3) inside the cranium or the mandible (bones=True) or inside the
+        teeth (nodes the teeth may wall: network.no_teeth) in `pose` (generalized winding number)."""
+        from .proximity import winding_boundaries, winding_numbers
 
         out = np.zeros(len(points), bool)
-        for role in ("cranium", "mandible"):
-            if role in self.head.parts:
-                v, f, bvh, _ = self._bone(role)
-                T = pose.head["mandible"] if role == "mandible" else np.eye(4)
-                Ti = np.linalg.inv(T)
-                out |= winding_numbers(v, f, points @ Ti[:3, :3].T + Ti[:3, 3], bvh=bvh) > 0.5
+        teeth_ok = ~self.network.no_teeth[nodes]
+        for role in (("cranium", "mandible") if bones else ()) + ("teeth_upper", "teeth_lower"):
+            if role not in self.head.parts:
+                continue
+            ask = teeth_ok if role.startswith("teeth") else np.ones(len(points), bool)
+            if not ask.any():
+                continue
+            v, f, bvh, _ = self._bone(role)
+            T = pose.head["mandible"] if role in ("mandible", "teeth_lower") else np.eye(4)
+            Ti = np.linalg.inv(T)
+            p = points[ask] @ Ti[:3, :3].T + Ti[:3, 3]
+            near = np.all((p >= bvh.lo[0]) & (p <= bvh.hi[0]), axis=1)     # outside the root box: outside the solid
+            hit = np.zeros(len(p), bool)
+            if near.any():
+                if role not in self._fans:
+                    self._fans[role] = winding_boundaries(v, f, bvh)
+                hit[near] = winding_numbers(v, f, p[near], bvh=bvh, boundaries=self._fans[role]) > 0.5
+            out[np.nonzero(ask)[0][hit]] = True
         return out
 
-    def _nearest_bone_walls(self, pose, points):
-        """Walls for nodes now at points (k, 3): the closest point of the nearer of the cranium and the mandible in
-        `pose` (k, 3), the bone's outward normal there (k, 3) — for a point outside the bone (x - q)/|x - q|, for
-        one the bone has moved into (q - x)/|q - x|, so that the wall puts it back out — which bone (k,) (0
-        cranium, 1 mandible, -1 none) and the distance (k,) m (negative inside)."""
+    def _nearest_bone_walls(self, pose, points, nodes):
+        """Walls for nodes (k,) now at points (k, 3): the closest point of the nearest solid in `pose` — cranium,
+        upper teeth, mandible, lower teeth; the teeth only for nodes they may wall (network.no_teeth) — (k, 3), its
+        outward normal there (k, 3) — for a point outside (x - q)/|x - q|, for one the solid has moved into
+        (q - x)/|q - x|, so that the wall puts it back out — which body carries it (k,) (0 the cranium, 1 the
+        mandible, -1 none) and the distance (k,) m (negative inside)."""
         from .proximity import closest_points
 
         best_q = np.zeros_like(points)
@@ -298,13 +338,14 @@ class Engine:
         best_d = np.full(len(points), np.inf)
         best_role = np.full(len(points), -1)
         best_inside = np.zeros(len(points), bool)
-        for code, role in enumerate(("cranium", "mandible")):
+        teeth_ok = ~self.network.no_teeth[nodes]
+        for code, role in ((0, "cranium"), (0, "teeth_upper"), (1, "mandible"), (1, "teeth_lower")):
             if role not in self.head.parts:
                 continue
             v, f, bvh, vn = self._bone(role)
-            T = pose.head["mandible"] if role == "mandible" else np.eye(4)
+            T = pose.head["mandible"] if code == 1 else np.eye(4)
             Ti = np.linalg.inv(T)
-            p = points @ Ti[:3, :3].T + Ti[:3, 3]          # the query in the bone's rest place: one BVH for all poses
+            p = points @ Ti[:3, :3].T + Ti[:3, 3]          # the query in the solid's rest place: one BVH for all poses
             q, d, fi = closest_points(v, f, p, bvh=bvh)
             # Inside or out: the side of the vertex normals interpolated at the closest point, which on an edge or a
             # corner is the mean of the faces' normals there (a pseudo-normal, Bærentzen & Aanæs 2005, in the
@@ -314,7 +355,10 @@ class Engine:
                 n = np.where(inside[:, None], q - p, p - q) / d[:, None]
             n = n @ np.linalg.inv(T[:3, :3])
             n /= np.linalg.norm(n, axis=1, keepdims=True)
-            take = (d < best_d) & (d > 1e-9)
+            # A point inside a solid goes back out of that one, even where another's surface is nearer (teeth sit in
+            # the bone); otherwise the nearest solid.
+            nearer = np.where(inside == best_inside, d < best_d, inside)
+            take = nearer & (d > 1e-9) & (teeth_ok if role.startswith("teeth") else True)
             best_q[take] = (q @ T[:3, :3].T + T[:3, 3])[take]
             best_n[take] = n[take]
             best_d[take] = d[take]
@@ -335,7 +379,7 @@ class Engine:
         """New walls for nodes idx (global) now at x (k, 3) from the nearest bone there. Returns how many."""
         if len(idx) == 0 or not self._has_bones:
             return 0
-        wall, normal, role, _ = self._nearest_bone_walls(self.jaw, x)
+        wall, normal, role, _ = self._nearest_bone_walls(self.jaw, x, idx)
         ok = role >= 0
         idx = idx[ok]
         self._att.wall[idx], self._att.normal[idx] = wall[ok], normal[ok]
@@ -471,8 +515,14 @@ class Engine:
         if self._has_bones:
             a = self._active
             x = self._system.free(self._xs)
-            walled = self._walled[a]
-            slid = np.nonzero(walled)[0][self._slid(a[walled], x[walled])]
+            walled = np.nonzero(self._walled[a])[0]
+            bad = self._slid(a[walled], x[walled])
+            near = self._near_teeth()[a[walled]]
+            if near.any():
+                # The teeth are thin and curved: a tangent plane stands for them only nearby, so a node that got into
+                # them anyway gets a new wall (pointing back out) at the end of the frame.
+                bad[near] |= self._inside_solid(self.jaw, x[walled][near], a[walled][near], bones=False)
+            slid = walled[bad]
             if len(slid):
                 self.stats.wall_refreshes += self._refresh_walls(a[slid], x[slid])
                 self._system.set_walls(*self._walls(a))
@@ -589,7 +639,7 @@ class Engine:
                 xf = system.free(xs)
                 w = self._walled[idx]
                 bad = np.zeros(len(idx), bool)
-                bad[w] = self._slid(idx[w], xf[w]) | self._inside_bone(pose, xf[w])
+                bad[w] = self._slid(idx[w], xf[w]) | self._inside_solid(pose, xf[w], idx[w])
                 if not bad.any():
                     break
                 refreshed += self._refresh_walls(idx[bad], xf[bad])

@@ -584,7 +584,15 @@ def ray_hits(vertices, faces, origins, directions, t_min=0.0, t_max=np.inf, bvh=
     return t, face
 
 
-def winding_numbers(vertices, faces, points, bvh=None):
+def winding_boundaries(vertices, faces, bvh):
+    """The boundary fans that stand for every BVH node's faces in winding_numbers, for a mesh asked many times (the
+    fans depend on the mesh only, and cost about as much as a few thousand queries). Pass as boundaries=."""
+    v, f = _as_mesh(vertices, faces)
+    _kernel.compile()
+    return _node_boundaries(v, f, bvh.order, bvh.left, bvh.start, bvh.count)
+
+
+def winding_numbers(vertices, faces, points, bvh=None, boundaries=None):
     """Generalized winding number of the mesh at each point (Jacobson et al. 2013): the signed solid angle of all
     faces (Van Oosterom & Strackee 1983) over 4π.
 
@@ -593,7 +601,7 @@ def winding_numbers(vertices, faces, points, bvh=None):
     Exact, not a far-field approximation: a subtree whose box excludes the point is replaced by the fan over its
     boundary, which subtends exactly the same solid angle.
     vertices: (n, 3) float64, metres. faces: (m, 3) int vertex indices. points: (q, 3) float64, metres.
-    bvh: optional TriangleBvh from build_bvh(vertices, faces).
+    bvh: optional TriangleBvh from build_bvh(vertices, faces); boundaries: optional winding_boundaries() of it.
     Returns (q,) float64, dimensionless.
     """
     v, f = _as_mesh(vertices, faces)
@@ -601,9 +609,12 @@ def winding_numbers(vertices, faces, points, bvh=None):
     out = np.zeros(len(p))
     if len(f) == 0 or len(p) == 0:
         return out
-    bvh = build_bvh(v, f) if bvh is None else bvh
+    if bvh is None:
+        bvh, boundaries = build_bvh(v, f), None
     _kernel.compile()
-    bstart, bcount, bedges, bcentre = _node_boundaries(v, f, bvh.order, bvh.left, bvh.start, bvh.count)
+    if boundaries is None:
+        boundaries = _node_boundaries(v, f, bvh.order, bvh.left, bvh.start, bvh.count)
+    bstart, bcount, bedges, bcentre = boundaries
     _run_in_threads(_winding_kernel, len(p), v, f, bvh.order, bvh.lo, bvh.hi, bvh.left, bvh.start, bvh.count,
                     bvh.depth, bstart, bcount, bedges, bcentre, p, out)
     return out

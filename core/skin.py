@@ -21,8 +21,11 @@ Per node:
   explicit step below `mass_scaling_step` gets the extra mass that lifts its Gershgorin bound to that step (scans
   carry clusters of sub-millimetre triangles); the extra is capped at `mass_scaling_budget` of the total and
   reported in `notes`. It does not change any equilibrium;
-- a half-space that keeps it off the bone: (x - p)·n >= gap, p the attachment point and n the outward bone normal
-  there (for a closest point seen from outside, n = (x - p)/|x - p| exactly);
+- a half-space that keeps it off the bone and the teeth: (x - p)·n >= gap, p the nearest point of the solid it
+  rests against and n the outward normal there (for a closest point seen from outside, n = (x - p)/|x - p|
+  exactly). The solid is its bone, or the teeth that bone carries when they are nearer (the lips lie on the teeth,
+  not on the maxilla): the upper teeth for nodes on the cranium, the lower teeth for nodes the jaw carries, so a wall
+  always moves with the node's own attachment;
 Damping is Rayleigh damping, C = α M + β K: mass-proportional α plus stiffness-proportional β, which for one spring is
 an axial dashpot of coefficient β·k (Kelvin–Voigt). core.integrators evaluates it as the elastic force at x + β v.
 """
@@ -41,6 +44,8 @@ EDGE, BEND, WELD = 0, 1, 2
 NO_BONE, CRANIUM, MANDIBLE, OFFSET_SURFACE, DEEP = -1, 0, 1, 2, 3
 BONE_NAMES = {NO_BONE: "none", CRANIUM: "cranium", MANDIBLE: "mandible", OFFSET_SURFACE: "offset surface",
               DEEP: "deep tissue"}
+# Nodes this close to their bone (m) lie on it where the teeth come out of it: they are never walled by the teeth.
+TEETH_MIN_DEPTH = 0.001
 # No half-space: a gap so negative that the test (x - p)·n >= gap always holds.
 NO_WALL_GAP = -1.0e30
 
@@ -106,9 +111,12 @@ class SkinNetwork:
     area: (n,) float64 m², a third of the adjacent triangles. depth: (n,) float64 m, distance to the attachment.
     mass: (n,) float64 kg (added_mass: (n,) float64 kg of it from mass scaling).
     anchor: (n, 3) float64 attachment points at rest. bone: (n,) int8 CRANIUM, MANDIBLE, OFFSET_SURFACE or NO_BONE.
+    wall: (n, 3) float64 the half-space points at rest: the anchor, or the nearer point of the teeth on that bone.
+    no_teeth: (n,) bool, nodes never walled by the teeth: those the teeth enclose at rest (a scan's mouth bag) and
+    those within TEETH_MIN_DEPTH of their bone (the gum line, where teeth and bone overlap: the bone's wall is theirs).
     tissue_stiffness: (n,) float64 N/m. tissue_rest: (n,) float64 m. shear_stiffness: (n,) float64 N/m (its rest
     point is the node's rest position, carried by `bone`).
-    normal: (n, 3) float64 outward unit bone normal at the anchor (zero where a node has no half-space).
+    normal: (n, 3) float64 outward unit normal of the solid at the wall point (zero where a node has no half-space).
     gap: (n,) float64 m, the half-space offset (NO_WALL_GAP where there is none).
     ring_ptr, ring_nbr: CSR edge adjacency ((n + 1,) int64, (2 * edges,) int64), for growing regions by edge rings.
     simulated: (n,) bool, nodes that take part (a vertex in no face has no mass and stays where it is).
@@ -127,6 +135,8 @@ class SkinNetwork:
     added_mass: np.ndarray
     anchor: np.ndarray
     bone: np.ndarray
+    wall: np.ndarray
+    no_teeth: np.ndarray
     tissue_stiffness: np.ndarray
     tissue_rest: np.ndarray
     shear_stiffness: np.ndarray
@@ -317,25 +327,51 @@ def mirror_partners(vertices, faces):
     return partner
 
 
-def _symmetrize(partner, anchor, normal, depth, bone, face_normal):
+def _symmetrize(partner, points, vectors, scalars):
     """Make the attachments of a mirror-symmetric skin exactly symmetric: of each pair the lower-indexed node's
     attachment is mirrored onto the other (the bones themselves need not be triangulated symmetrically), and nodes on
-    the mirror plane get their attachment moved onto it."""
+    the mirror plane get their attachment moved onto it. points, vectors: (n, 3) arrays (mirrored; vectors are unit
+    or zero); scalars: (n,) arrays (copied); all changed in place."""
     mirror = np.array([-1.0, 1.0, 1.0])
     idx = np.arange(len(partner))
     take = partner < idx
     src = partner[take]
-    anchor[take] = anchor[src] * mirror
-    normal[take] = normal[src] * mirror
-    face_normal[take] = face_normal[src] * mirror
-    depth[take] = depth[src]
-    bone[take] = bone[src]
+    for arr in points + vectors:
+        arr[take] = arr[src] * mirror
+    for arr in scalars:
+        arr[take] = arr[src]
     on_plane = partner == idx
-    anchor[on_plane, 0] = 0.0
-    for arr in (normal, face_normal):
+    for arr in points:
+        arr[on_plane, 0] = 0.0
+    for arr in vectors:
         arr[on_plane, 0] = 0.0
         length = np.linalg.norm(arr[on_plane], axis=1, keepdims=True)
         arr[on_plane] = np.where(length > 0, arr[on_plane] / np.where(length > 0, length, 1.0), 0.0)
+
+
+def _teeth_walls(head, V, bone, carried, wall, normal, distance):
+    """Walls on the teeth for nodes nearer to them than to their bone (in place: wall, normal (n, 3), distance (n,),
+    distance the bone depth on entry), the upper teeth for nodes on the cranium, the lower for nodes the jaw carries
+    (carried (n,) bool). Returns no_teeth (n,) bool: the nodes the teeth must never wall (see SkinNetwork)."""
+    from .proximity import closest_points, winding_numbers
+
+    no_teeth = distance < TEETH_MIN_DEPTH
+    teeth = []
+    for role, on in (("teeth_upper", bone == CRANIUM), ("teeth_lower", carried)):
+        part = head.parts.get(role)
+        if part is not None and len(part.faces):
+            tv, tf = head.to_head(part.vertices), part.faces
+            no_teeth |= winding_numbers(tv, tf, V) > 0.5      # either set: the engine may ask both when it moves
+            teeth.append((tv, tf, on))
+    for tv, tf, on in teeth:
+        idx = np.nonzero(on & ~no_teeth)[0]
+        q, d, _ = closest_points(tv, tf, V[idx])
+        nearer = (d < distance[idx]) & (d > 1e-9)
+        idx, q, d = idx[nearer], q[nearer], d[nearer]
+        wall[idx] = q
+        normal[idx] = (V[idx] - q) / d[:, None]
+        distance[idx] = d
+    return no_teeth
 
 
 def _skull_in_head_frame(head):
@@ -416,15 +452,27 @@ def build_network(head, material=None):
         depth = best
         with np.errstate(invalid="ignore", divide="ignore"):
             normal = (V - anchor) / depth[:, None]
-        partner = mirror_partners(V, F)
-        if partner is not None:
-            _symmetrize(partner, anchor, normal, depth, bone, best_face_normal)
-            inside |= inside[partner]
-            notes.append("the skin is mirror-symmetric: its attachments are kept exactly symmetric")
         tiny = depth < 1e-9
         normal[tiny] = best_face_normal[tiny]
+        wall_point, wall_distance = anchor.copy(), depth.copy()
+        lo, hi = material.depth_range
+        carried = (bone == MANDIBLE) & (depth <= hi)
+        no_teeth = _teeth_walls(head, V, bone, carried, wall_point, normal, wall_distance)
+        partner = mirror_partners(V, F)
+        if partner is not None:
+            _symmetrize(partner, [anchor, wall_point], [normal, best_face_normal], [depth, wall_distance, bone])
+            inside |= inside[partner]
+            no_teeth |= no_teeth[partner]
+            notes.append("the skin is mirror-symmetric: its attachments are kept exactly symmetric")
         if inside.any():
             notes.append(f"{int(inside.sum())} skin nodes lie inside the skull at rest: no half-space for them")
+        on_teeth = np.any(wall_point != anchor, axis=1)
+        if on_teeth.any():
+            notes.append(f"{int(on_teeth.sum())} skin nodes rest against the teeth: their half-space is on the teeth")
+        enclosed = no_teeth & (depth >= TEETH_MIN_DEPTH)
+        if enclosed.any():
+            notes.append(f"{int(enclosed.sum())} skin nodes lie inside the teeth at rest: their half-space stays "
+                         "on the bone")
     else:
         vn = vertex_normals(V, F.astype(np.int32))
         anchor = V - material.free_depth * vn
@@ -432,6 +480,7 @@ def build_network(head, material=None):
         depth = np.full(n, material.free_depth)
         bone[:] = OFFSET_SURFACE
         inside = np.zeros(n, bool)
+        wall_point, wall_distance, no_teeth = anchor.copy(), depth.copy(), np.ones(n, bool)
         notes.append(f"no skull: tissue springs tie the skin to its own surface offset "
                      f"{material.free_depth * 1e3:g} mm inward")
     bone[~simulated] = NO_BONE
@@ -450,10 +499,10 @@ def build_network(head, material=None):
     tissue_stiffness[~simulated] = 0.0
     shear_stiffness = material.shear_foundation * area
     shear_stiffness[~simulated] = 0.0
-    gap = np.minimum(material.gap, 0.5 * depth)
-    wall = simulated & ~inside & (np.linalg.norm(normal, axis=1) > 0.5)
-    gap = np.where(wall, gap, NO_WALL_GAP)
-    normal[~wall] = 0.0
+    gap = np.minimum(material.gap, 0.5 * wall_distance)
+    walled = simulated & ~inside & (np.linalg.norm(normal, axis=1) > 0.5)
+    gap = np.where(walled, gap, NO_WALL_GAP)
+    normal[~walled] = 0.0
     ring_ptr, ring_nbr = _adjacency(n, edges)
     added = _mass_scaling(mass, springs, stiffness, tissue_stiffness + shear_stiffness + material.muscle_stiffness,
                           simulated, material)
@@ -463,7 +512,7 @@ def build_network(head, material=None):
     mass = mass + added
     return SkinNetwork(rest=V.copy(), faces=F.astype(np.int32), springs=springs, rest_length=rest_length,
                        stiffness=stiffness, kind=kind, area=area, depth=depth, mass=mass, added_mass=added,
-                       anchor=anchor, bone=bone,
+                       anchor=anchor, bone=bone, wall=wall_point, no_teeth=no_teeth,
                        tissue_stiffness=tissue_stiffness, tissue_rest=np.linalg.norm(V - anchor, axis=1),
                        shear_stiffness=shear_stiffness, normal=normal, gap=gap, ring_ptr=ring_ptr, ring_nbr=ring_nbr, simulated=simulated,
                        alpha=float(material.mass_damping), beta=float(material.stiffness_damping),

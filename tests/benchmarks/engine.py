@@ -11,7 +11,8 @@
     jaw included) for each integrator × step, RMS and max vertex error (mm, every node, every 10 ms) against a
     reference run at 1/20 of the symplectic bound, next to wall time.
 (c) Stiff and extreme suite: each row says stable or not, fallback taken, max displacement, non-finite values (must
-    be 0) and nodes inside the skull (must be 0).
+    be 0), nodes inside the skull (must be 0) and nodes inside the teeth (must be 0; nodes the teeth enclose at rest
+    or on the gum line are not asked — core.skin no_teeth), with a tucked-lips case that presses the lips on them.
 Targets (issue 3): >= 20,000 steps/s for ~2k vertices and ~12k springs and >= 2x the reference loop; real-time
 factor >= 10 at the default step; the default method within 0.1 mm RMS of the reference at >= real time.
 """
@@ -293,6 +294,18 @@ def inside_mask(head, pose, points):
     return (wc > 0.5) | (wm > 0.5)
 
 
+def inside_teeth_mask(head, pose, points):
+    """(k,) bool: points inside the upper teeth or the posed lower teeth (generalized winding number > 0.5)."""
+    from mimetic.core.proximity import winding_numbers
+    out = np.zeros(len(points), bool)
+    for role in ("teeth_upper", "teeth_lower"):
+        if role in head.parts:
+            part = head.parts[role]
+            v = head.to_head(part.vertices)
+            out |= winding_numbers(pose.move_points(v, role) if role == "teeth_lower" else v, part.faces, points) > 0.5
+    return out
+
+
 def extreme_row(case, head, engine, seconds, run=None, exclude=None):
     """Run `engine` for `seconds` (or run(engine)), then measure. exclude: (n,) bool nodes not counted as inside."""
     t0 = time.perf_counter()
@@ -308,10 +321,14 @@ def extreme_row(case, head, engine, seconds, run=None, exclude=None):
     moved = np.linalg.norm(np.where(finite[:, None], x, 0.0) - head.skin.vertices, axis=1)
     count = np.ones(len(x), bool) if exclude is None else ~exclude
     inside = int(inside_mask(head, engine.jaw, x[count & finite]).sum()) if finite.any() else 0
+    # The teeth: every node but those the network exempts (enclosed by the teeth at rest, or on the gum line).
+    asked = finite & ~engine.network.no_teeth
+    in_teeth = int(inside_teeth_mask(head, engine.jaw, x[asked]).sum()) if asked.any() else 0
     return {"case": case, "stable": bool(engine.stats.fallbacks == 0 and finite.all()),
             "fallback": bool(engine.stats.fallbacks > 0), "fallbacks": int(engine.stats.fallbacks),
             "warnings": len(caught), "max_displacement_mm": float(moved.max() * 1e3),
-            "nonfinite": int((~np.isfinite(x)).sum()), "inside_skull": inside, "substeps": engine.stats.substeps,
+            "nonfinite": int((~np.isfinite(x)).sum()), "inside_skull": inside, "inside_teeth": in_teeth,
+            "substeps": engine.stats.substeps,
             "active_nodes": engine.stats.active_nodes, "wall_s": wall}
 
 
@@ -350,6 +367,18 @@ def extreme(generic, scans):
         engine.static_solve(full, ROTATION_RANGE[1], TRANSLATION_RANGE[1], adopt=True)
 
     rows.append(extreme_row("same, static solve", generic, e2, 0.0, run=static))
+    # The fitted muscles with both lips drawn in and tucked behind themselves: without the teeth as walls this drives
+    # the lips into the upper incisors.
+    from mimetic.core.muscle_drive import build_drive
+    tucked = {"orbicularis_oris_upper": 1.0, "orbicularis_oris_lower": 1.0,
+              "orbicularis_oris_upper.protrusion": -1.0, "orbicularis_oris_lower.protrusion": -1.0}
+    muscles = build_drive(generic)
+    e = Engine(generic, muscles, network=net)
+    e.set_params(tucked)
+    rows.append(extreme_row("lips tucked in, fitted muscles", generic, e, 0.3))
+    e = Engine(generic, muscles, network=net)
+    rows.append(extreme_row("same, static solve", generic, e, 0.0,
+                            run=lambda engine: engine.static_solve(tucked, adopt=True)))
     lm = generic.landmark_positions()
     crush = RegionDrive(generic.skin.vertices, {k: (lm[k], -0.03 * lm[k] / np.linalg.norm(lm[k]), 0.02)
                                                 for k in ("chin", "zygion_L", "lower_lip", "forehead")})
@@ -489,8 +518,8 @@ def main(args):
     ext = extreme(generic, scans)
     report["extreme"] = ext
     cols = [("case", 58, None), ("stable", 6, None), ("fallback", 8, None), ("max_displacement_mm", 10, "{:.2f}"),
-            ("nonfinite", 9, "{:d}"), ("inside_skull", 12, "{:d}"), ("substeps", 8, "{:d}"),
-            ("wall_s", 7, "{:.2f}")]
+            ("nonfinite", 9, "{:d}"), ("inside_skull", 12, "{:d}"), ("inside_teeth", 12, "{:d}"),
+            ("substeps", 8, "{:d}"), ("wall_s", 7, "{:.2f}")]
     print("\n" + table(ext, cols, "(c) stiff and extreme suite"))
 
     pick = lambda dtype: next(r for r in rows if r["head"] == "generic" and r["method"] == "symplectic"  # noqa: E731
@@ -509,6 +538,7 @@ def main(args):
         "default within 0.1 mm RMS at >= real time": default["rms_mm"] <= 0.1 and default["real_time_factor"] >= 1,
         "no non-finite values anywhere": all(r["nonfinite"] == 0 for r in rows + ext + acc[1:] + acc2[1:]),
         "no node inside the skull": all(r["inside_skull"] == 0 for r in ext),
+        "no node inside the teeth (of those outside them at rest)": all(r["inside_teeth"] == 0 for r in ext),
     }
     finish(report, args, t_start, lambda path: plot(path, acc, rows))
     return 0
