@@ -45,8 +45,6 @@ JAW_WALL_REUSE = (0.05, 0.002)
 # A node that slides this far (m) along its wall gets a new one from the bone under it: a tangent plane stands for
 # a curved bone only nearby.
 WALL_REFRESH = 0.004
-# Nodes resting this close to the teeth (m) are checked each frame for having got into them (lips move ~1 cm).
-TEETH_REACH = 0.015
 # Rounds of the static solve with refreshed walls.
 STATIC_WALL_ROUNDS = 4
 # A node counts as back at rest (and may be frozen) within these.
@@ -138,7 +136,7 @@ class Engine:
         self._has_teeth = self._has_bones and ("teeth_upper" in head.parts or "teeth_lower" in head.parts)
         self._bones = {}                # role -> (vertices head frame, faces, BVH, vertex normals), built on demand
         self._fans = {}                 # role -> its BVH's winding-number boundary fans, built on demand
-        self._teeth_near = None         # see _near_teeth
+        self._teeth_rest = None         # role -> (n,) rest distances to the teeth, see _teeth_reach
         self._grown = {}                # needed-node mask -> grown region (the same muscles come on again and again)
         self._pushed_cache = None       # (rotation, translation, nodes, walls, normals) found for a jaw pose
         self._active = np.zeros(0, np.int64)
@@ -257,9 +255,10 @@ class Engine:
         Ti = np.linalg.inv(T)
         p = x[idx] @ Ti[:3, :3].T + Ti[:3, 3]
         _, d, _ = closest_points(mv, mf, p, bvh=bvh)
-        if "teeth_lower" in self.head.parts:
+        near = np.nonzero(self._teeth_reach("teeth_lower", idx, x[idx], pose) < np.minimum(d, JAW_WALL_REACH))[0]
+        if len(near):
             tv, tf, tbvh, _ = self._bone("teeth_lower")
-            d = np.minimum(d, closest_points(tv, tf, p, bvh=tbvh)[1])
+            d[near] = np.minimum(d[near], closest_points(tv, tf, p[near], bvh=tbvh)[1])
         idx = idx[(d < JAW_WALL_REACH) | (net.bone[idx] == DEEP)]
         if len(idx) == 0:
             return empty
@@ -280,24 +279,34 @@ class Engine:
         if role not in self._bones:
             part = self.head.parts[role]
             v = self.head.to_head(part.vertices)
-            self._bones[role] = (v, part.faces, build_bvh(v, part.faces), vertex_normals(v, part.faces))
+            f = np.ascontiguousarray(part.faces, np.int64)     # as the proximity kernels take them: no copy per query
+            self._bones[role] = (v, f, build_bvh(v, f), vertex_normals(v, f))
         return self._bones[role]
 
-    def _near_teeth(self):
-        """(n,) bool, built once: nodes the teeth may wall whose rest place is within TEETH_REACH of them — the only
-        ones checked for getting into the teeth while the skin moves."""
-        if self._teeth_near is None:
+    def _teeth_reach(self, role, nodes, points, pose):
+        """(k,) float64 m: a lower bound on the distance from nodes (k,) now at points (k, 3) to the teeth `role` in
+        `pose` — each node's rest distance to them less how far it has moved in their frame (triangle inequality);
+        inf for nodes the teeth may not wall. Exact pruning for the teeth queries: where it is positive the node is
+        outside them, where it exceeds another solid's distance they cannot be nearer."""
+        if self._teeth_rest is None:
             from .proximity import closest_points
 
             net = self.network
-            near = np.zeros(net.n, bool)
+            self._teeth_rest = {}
             ask = np.nonzero(~net.no_teeth & self._walled)[0] if self._has_teeth else np.zeros(0, np.int64)
-            for role in ("teeth_upper", "teeth_lower"):
-                if role in self.head.parts and len(ask):
-                    v, f, bvh, _ = self._bone(role)
-                    near[ask] |= closest_points(v, f, net.rest[ask], bvh=bvh)[1] < TEETH_REACH
-            self._teeth_near = near
-        return self._teeth_near
+            for r in ("teeth_upper", "teeth_lower"):
+                if r in self.head.parts:
+                    d = np.full(net.n, np.inf)
+                    if len(ask):
+                        v, f, bvh, _ = self._bone(r)
+                        d[ask] = closest_points(v, f, net.rest[ask], bvh=bvh)[1]
+                    self._teeth_rest[r] = d
+        if role not in self._teeth_rest:
+            return np.full(len(nodes), np.inf)
+        if role == "teeth_lower":
+            Ti = np.linalg.inv(pose.head["mandible"])
+            points = points @ Ti[:3, :3].T + Ti[:3, 3]
+        return self._teeth_rest[role][nodes] - np.linalg.norm(points - self.network.rest[nodes], axis=1)
 
     def _inside_solid(self, pose, points, nodes, bones=True):
         """(k,) bool: nodes (k,) now at points (k, 3) inside the cranium or the mandible (bones=True) or inside the
@@ -305,11 +314,11 @@ class Engine:
         from .proximity import winding_boundaries, winding_numbers
 
         out = np.zeros(len(points), bool)
-        teeth_ok = ~self.network.no_teeth[nodes]
         for role in (("cranium", "mandible") if bones else ()) + ("teeth_upper", "teeth_lower"):
             if role not in self.head.parts:
                 continue
-            ask = teeth_ok if role.startswith("teeth") else np.ones(len(points), bool)
+            teeth = role.startswith("teeth")
+            ask = self._teeth_reach(role, nodes, points, pose) <= 0 if teeth else np.ones(len(points), bool)
             if not ask.any():
                 continue
             v, f, bvh, _ = self._bone(role)
@@ -338,14 +347,19 @@ class Engine:
         best_d = np.full(len(points), np.inf)
         best_role = np.full(len(points), -1)
         best_inside = np.zeros(len(points), bool)
-        teeth_ok = ~self.network.no_teeth[nodes]
-        for code, role in ((0, "cranium"), (0, "teeth_upper"), (1, "mandible"), (1, "teeth_lower")):
+        for code, role in ((0, "cranium"), (1, "mandible"), (0, "teeth_upper"), (1, "teeth_lower")):
             if role not in self.head.parts:
                 continue
+            ask = np.arange(len(points))
+            if role.startswith("teeth"):
+                # Only where the teeth can be nearer than the bones found (or hold the node): exact pruning.
+                ask = np.nonzero(self._teeth_reach(role, nodes, points, pose) < np.where(best_inside, 0.0, best_d))[0]
+                if not len(ask):
+                    continue
             v, f, bvh, vn = self._bone(role)
             T = pose.head["mandible"] if code == 1 else np.eye(4)
             Ti = np.linalg.inv(T)
-            p = points @ Ti[:3, :3].T + Ti[:3, 3]          # the query in the solid's rest place: one BVH for all poses
+            p = points[ask] @ Ti[:3, :3].T + Ti[:3, 3]     # the query in the solid's rest place: one BVH for all poses
             q, d, fi = closest_points(v, f, p, bvh=bvh)
             # Inside or out: the side of the vertex normals interpolated at the closest point, which on an edge or a
             # corner is the mean of the faces' normals there (a pseudo-normal, Bærentzen & Aanæs 2005, in the
@@ -357,13 +371,14 @@ class Engine:
             n /= np.linalg.norm(n, axis=1, keepdims=True)
             # A point inside a solid goes back out of that one, even where another's surface is nearer (teeth sit in
             # the bone); otherwise the nearest solid.
-            nearer = np.where(inside == best_inside, d < best_d, inside)
-            take = nearer & (d > 1e-9) & (teeth_ok if role.startswith("teeth") else True)
-            best_q[take] = (q @ T[:3, :3].T + T[:3, 3])[take]
-            best_n[take] = n[take]
-            best_d[take] = d[take]
-            best_role[take] = code
-            best_inside[take] = inside[take]
+            nearer = np.where(inside == best_inside[ask], d < best_d[ask], inside)
+            take = nearer & (d > 1e-9)
+            at = ask[take]
+            best_q[at] = (q @ T[:3, :3].T + T[:3, 3])[take]
+            best_n[at] = n[take]
+            best_d[at] = d[take]
+            best_role[at] = code
+            best_inside[at] = inside[take]
         return best_q, best_n, best_role, np.where(best_inside, -best_d, best_d)
 
     def _slid(self, idx, x):
@@ -517,11 +532,11 @@ class Engine:
             x = self._system.free(self._xs)
             walled = np.nonzero(self._walled[a])[0]
             bad = self._slid(a[walled], x[walled])
-            near = self._near_teeth()[a[walled]]
-            if near.any():
+            if self._has_teeth:
                 # The teeth are thin and curved: a tangent plane stands for them only nearby, so a node that got into
-                # them anyway gets a new wall (pointing back out) at the end of the frame.
-                bad[near] |= self._inside_solid(self.jaw, x[walled][near], a[walled][near], bones=False)
+                # them anyway gets a new wall (pointing back out) at the end of the frame. Only nodes that have moved
+                # as far as their rest distance to the teeth can be in them: usually none or a few.
+                bad |= self._inside_solid(self.jaw, x[walled], a[walled], bones=False)
             slid = walled[bad]
             if len(slid):
                 self.stats.wall_refreshes += self._refresh_walls(a[slid], x[slid])
