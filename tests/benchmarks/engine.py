@@ -19,7 +19,6 @@ factor >= 10 at the default step; the default method within 0.1 mm RMS of the re
 
 import math
 import os
-import platform
 import subprocess
 import sys
 import time
@@ -33,7 +32,7 @@ from mimetic.core.engine import Engine
 from mimetic.core.jaw import ROTATION_RANGE, TRANSLATION_RANGE
 from mimetic.core.skin import Material, build_network
 from mimetic.core.stability import Guard
-from tests.benchmarks.output import finish, table
+from tests.benchmarks.output import finish, machine, options, table
 from tests.core.drives import MOUTH, RegionDrive, mouth_drive, speech_sequence
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -467,8 +466,7 @@ def main(args):
     from mimetic.core.scan import generic_head, head_from_scan
 
     t_start = time.perf_counter()
-    report = {"machine": {"python": platform.python_version(), "processor": platform.processor() or platform.machine(),
-                          "cpus": os.cpu_count(), "load_avg": list(os.getloadavg())}}
+    report = {"machine": machine()}
     print("mimetic bench engine — building heads ...", flush=True)
     generic = generic_head()
     gnet = build_network(generic)
@@ -545,9 +543,4 @@ def main(args):
 
 
 if __name__ == "__main__":
-    import argparse
-
-    p = argparse.ArgumentParser()
-    p.add_argument("--json")
-    p.add_argument("--png")
-    sys.exit(main(p.parse_args()))
+    sys.exit(main(options("engine")))

@@ -11,15 +11,12 @@ the case (max_weight_diff the same for the weights; for muscle_reach, differing 
 Target: a typical speech set in <= 0.5 ms on the generic head, equal to the old to 1e-12 m.
 """
 
-import argparse
-import os
-import platform
 import time
 from pathlib import Path
 
 import numpy as np
 
-from tests.benchmarks.output import finish, table
+from tests.benchmarks.output import finish, machine, options, table
 
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -103,16 +100,11 @@ def main(args=None):
     from mimetic.core.scan import generic_head, head_from_scan
 
     if args is None or isinstance(args, (list, tuple)):
-        parser = argparse.ArgumentParser(prog="mimetic bench muscles")
-        parser.add_argument("--json", metavar="FILE")
-        parser.add_argument("--png", metavar="FILE")
-        args = parser.parse_args(args or [])
+        args = options("muscles", args or [])
     if getattr(args, "png", None):
         print("  (no plot: this benchmark writes tables and JSON only)")
     t_start = time.perf_counter()
-    report = {"machine": {"python": platform.python_version(), "numpy": np.__version__,
-                          "processor": platform.processor() or platform.machine(), "cpus": os.cpu_count(),
-                          "load_avg": list(os.getloadavg())}}
+    report = {"machine": machine()}
     print("mimetic bench muscles — building heads and drives ...", flush=True)
     heads = [("generic", generic_head())]
     scan = SCANS / "leeperrysmith_mm.ply"
@@ -147,4 +139,4 @@ def main(args=None):
 
 
 if __name__ == "__main__":
-    raise SystemExit(main([] if len(os.sys.argv) < 2 else os.sys.argv[1:]))
+    raise SystemExit(main(options("muscles")))

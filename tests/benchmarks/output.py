@@ -1,8 +1,28 @@
 """What every benchmark prints and writes: tables a person reads, the targets met or not, and the JSON a script checks
 (the PNG is each benchmark's own plot)."""
 
+import argparse
 import json
+import os
+import platform
 import time
+
+import numpy as np
+
+
+def machine():
+    """What the figures were measured on, for the JSON: Python, numpy, processor, CPUs and the load at the start."""
+    return {"python": platform.python_version(), "numpy": np.__version__,
+            "processor": platform.processor() or platform.machine(), "cpus": os.cpu_count(),
+            "load_avg": list(os.getloadavg())}
+
+
+def options(name, argv=None):
+    """The options `python -m mimetic bench NAME` passes (--json, --png), for running a benchmark file directly."""
+    parser = argparse.ArgumentParser(prog=f"mimetic bench {name}")
+    parser.add_argument("--json", metavar="FILE", help="write the figures as JSON")
+    parser.add_argument("--png", metavar="FILE", help="write a plot")
+    return parser.parse_args(argv)
 
 
 def table(rows, columns, title):

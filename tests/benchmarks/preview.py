@@ -12,15 +12,13 @@ and the same with the simulation slowed artificially below real time (an extra 6
 the display keeps its rate by holding the last key frame (held counts those frames) instead of stalling.
 """
 
-import os
-import platform
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-from tests.benchmarks.output import finish, table
+from tests.benchmarks.output import finish, machine, options, table
 
 ROOT = Path(__file__).resolve().parents[2]
 SPEECH = ROOT.parent / "shared" / "data" / "speech"
@@ -97,8 +95,7 @@ def main(args):
     from mimetic.core.scan import generic_head
 
     t_start = time.perf_counter()
-    report = {"machine": {"python": platform.python_version(), "processor": platform.processor() or platform.machine(),
-                          "cpus": os.cpu_count(), "load_avg": list(os.getloadavg())}}
+    report = {"machine": machine()}
     mimetic.register()
     try:
         bpy.ops.wm.read_homefile(use_empty=True)
@@ -159,9 +156,4 @@ def plot(path, rows):
 
 
 if __name__ == "__main__":
-    import argparse
-
-    p = argparse.ArgumentParser()
-    p.add_argument("--json")
-    p.add_argument("--png")
-    sys.exit(main(p.parse_args()))
+    sys.exit(main(options("preview")))

@@ -10,15 +10,13 @@ spoken by espeak-ng, on the generic head in Blender (the bpy wheel):
     the exact frames, next to the SVD's wall time; and the muscles mode (one key per parameter) for comparison.
 """
 
-import os
-import platform
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-from tests.benchmarks.output import finish, table
+from tests.benchmarks.output import finish, machine, options, table
 
 ROOT = Path(__file__).resolve().parents[2]
 SPEECH = ROOT.parent / "shared" / "data" / "speech"
@@ -84,8 +82,7 @@ def main(args):
     from mimetic.core.scan import generic_head
 
     t_start = time.perf_counter()
-    report = {"machine": {"python": platform.python_version(), "processor": platform.processor() or platform.machine(),
-                          "cpus": os.cpu_count(), "load_avg": list(os.getloadavg())}}
+    report = {"machine": machine()}
     print("mimetic bench speech — cold JIT compile ...", flush=True)
     report["compile"] = cold_compile()
     print(f"  engine kernels from an empty cache: {report['compile']['float64']['compile_s']:.1f} s "
@@ -171,9 +168,4 @@ def plot(path, errors):
 
 
 if __name__ == "__main__":
-    import argparse
-
-    p = argparse.ArgumentParser()
-    p.add_argument("--json")
-    p.add_argument("--png")
-    sys.exit(main(p.parse_args()))
+    sys.exit(main(options("speech")))
