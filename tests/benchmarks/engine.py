@@ -4,7 +4,8 @@
     the Lee Perry-Smith scan as it is (8.8k vertices; skull placed by core.scan.head_from_scan from the stored
     landmark fixtures), every node simulated, beside a plain reference loop measured in the same run (one numba loop
     over the springs scattering forces with axial dashpots, then symplectic Euler over the nodes: the textbook
-    version of the same network). Medians of interleaved repeats. real_time_factor = steps_per_s × the default step
+    version of the same network). Medians of interleaved repeats; the ratio is the median of each repeat's ratio to
+    the reference block of the same repeat. real_time_factor = steps_per_s × the default step
     (the guard's: 0.95 × the stability bound for the explicit methods, 1/240 s for the implicit one); the guarded
     engine's end-to-end figure (frames of 1/24 s, energy checks, economy on) is engine_real_time_factor.
 (b) Error against run time: a fixed 1 s speech-like parameter sequence (tests/core/drives.py, parameters every 10 ms,
@@ -145,14 +146,19 @@ def throughput(name, head, network):
         args = [a.copy() if isinstance(a, np.ndarray) else a for a in ref_args]
         n, dt = timed_block(lambda k: plain(*args, h_sym, k), 200)
         samples["reference"].append((n / dt, h_sym, bool(np.isfinite(args[0]).all())))
-    ref_rate = float(np.median([r for r, _, _ in samples["reference"]]))
+    refs = np.array([r for r, _, _ in samples["reference"]])
+    ref_rate = float(np.median(refs))
     for key, vals in samples.items():
-        rate = float(np.median([r for r, _, _ in vals]))
+        rates = np.array([r for r, _, _ in vals])
+        rate = float(np.median(rates))
         h = vals[0][1]
         method, dtype = key if key != "reference" else ("reference loop", np.float64)
+        # The ratio is the median of each repeat's own ratio: a repeat and its reference block run within a second,
+        # so a slow spell of the machine slows both and cancels out.
         row = {"head": name, "method": method, "dtype": np.dtype(dtype).name, "vertices": int(network.n),
                "free_nodes": int(sys64.n_free), "springs": int(len(sys64.springs)), "steps_per_s": rate,
-               "reference_steps_per_s": ref_rate, "ratio_to_reference": rate / ref_rate, "step_s": h,
+               "steps_per_s_repeats": rates.tolist(), "reference_steps_per_s": ref_rate,
+               "ratio_to_reference": float(np.median(rates / refs)), "step_s": h,
                "real_time_factor": rate * h, "nonfinite": int(not all(ok for _, _, ok in vals))}
         rows.append(row)
     # The guarded engine end to end (frames of 1/24 s, energy checks, economy on), symplectic float64.
