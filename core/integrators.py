@@ -41,10 +41,15 @@ _kernel = LazyKernels(globals(), error_model="numpy", fastmath=_FASTMATH)
 
 
 @_kernel(inline="always")
-def _off_the_wall(x0, x1, x2, v0, v1, v2, n0, n1, n2, c):
-    """One node's half-space rule n·x >= c (paper §4.1, skin kept off the bone): a node past the plane is put back on
-    it and loses the velocity into it. Returns (x0, x1, x2, v0, v1, v2)."""
-    gap = x0 * n0 + x1 * n1 + x2 * n2 - c
+def _place(x, v, i, x0, x1, x2, v0, v1, v2, wn, wc):
+    """Store node i's new position and velocity in the state vectors x, v under its half-space rule n·x >= c
+    (paper §4.1, skin kept off the bone and teeth): a node past the plane is put back on it and loses the velocity
+    into it. Returns what was stored, (x0, x1, x2, v0, v1, v2)."""
+    i3 = 3 * i
+    n0 = wn[i3]
+    n1 = wn[i3 + 1]
+    n2 = wn[i3 + 2]
+    gap = x0 * n0 + x1 * n1 + x2 * n2 - wc[i]
     if gap < 0:
         x0 -= gap * n0
         x1 -= gap * n1
@@ -54,6 +59,12 @@ def _off_the_wall(x0, x1, x2, v0, v1, v2, n0, n1, n2, c):
             v0 -= vn * n0
             v1 -= vn * n1
             v2 -= vn * n2
+    x[i3] = x0
+    x[i3 + 1] = x1
+    x[i3 + 2] = x2
+    v[i3] = v0
+    v[i3 + 1] = v1
+    v[i3 + 2] = v2
     return x0, x1, x2, v0, v1, v2
 
 
@@ -138,13 +149,7 @@ def _explicit(forward):
                 x0 = x[i3] + h * u0
                 x1 = x[i3 + 1] + h * u1
                 x2 = x[i3 + 2] + h * u2
-                x0, x1, x2, v0, v1, v2 = _off_the_wall(x0, x1, x2, v0, v1, v2, wn[i3], wn[i3 + 1], wn[i3 + 2], wc[i])
-                x[i3] = x0
-                x[i3 + 1] = x1
-                x[i3 + 2] = x2
-                v[i3] = v0
-                v[i3 + 1] = v1
-                v[i3 + 2] = v2
+                x0, x1, x2, v0, v1, v2 = _place(x, v, i, x0, x1, x2, v0, v1, v2, wn, wc)
                 yf[i6] = x0 + beta * v0
                 yf[i6 + 1] = x1 + beta * v1
                 yf[i6 + 2] = x2 + beta * v2
@@ -430,13 +435,7 @@ def _implicit_kernel(nsub, h, alpha, beta, eps, tol, max_iter, x, v, y, f, kd, b
             x0 = x[i3] + h * v0
             x1 = x[i3 + 1] + h * v1
             x2 = x[i3 + 2] + h * v2
-            x0, x1, x2, v0, v1, v2 = _off_the_wall(x0, x1, x2, v0, v1, v2, wn[i3], wn[i3 + 1], wn[i3 + 2], wc[i])
-            x[i3] = x0
-            x[i3 + 1] = x1
-            x[i3 + 2] = x2
-            v[i3] = v0
-            v[i3 + 1] = v1
-            v[i3 + 2] = v2
+            _place(x, v, i, x0, x1, x2, v0, v1, v2, wn, wc)
     return iters, worst
 
 
@@ -447,8 +446,7 @@ def _project_kernel(x, v, wn, wc):
     for i in range(wc.shape[0]):
         i3 = 3 * i
         x0, x1, x2 = x[i3], x[i3 + 1], x[i3 + 2]
-        x[i3], x[i3 + 1], x[i3 + 2], v[i3], v[i3 + 1], v[i3 + 2] = _off_the_wall(
-            x0, x1, x2, v[i3], v[i3 + 1], v[i3 + 2], wn[i3], wn[i3 + 1], wn[i3 + 2], wc[i])
+        _place(x, v, i, x0, x1, x2, v[i3], v[i3 + 1], v[i3 + 2], wn, wc)
         if x[i3] != x0 or x[i3 + 1] != x1 or x[i3 + 2] != x2:
             moved += 1
     return moved
