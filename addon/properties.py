@@ -193,6 +193,8 @@ class MIMETIC_PG_object(bpy.types.PropertyGroup):
     muscles_source: StringProperty(name="Muscle File", description="The muscle data file the muscles were built from",
                                    subtype='FILE_PATH')
     muscle_connections: CollectionProperty(name="Muscle Connections", type=MIMETIC_PG_connection)
+    scan_report: StringProperty(name="Scan Report", description="What the scan step that made this object did and "
+                                                                 "what it cost (JSON)")
     jaw_rotation: FloatProperty(name="Jaw Rotation", description="Pose: opening of the jaw about the TMJ axis",
                                 default=0.0, min=JAW_ROTATION_RANGE[0], max=JAW_ROTATION_RANGE[1], subtype='ANGLE',
                                 update=updates.pose_changed)

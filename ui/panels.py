@@ -1,4 +1,7 @@
-"""The sidebar tab "Mimetic": the active head at a glance, its muscles and pose, and the muscle editor."""
+"""The sidebar tab "Mimetic": the active head at a glance, its muscles and pose, the muscle editor, and the scan
+steps for a mesh that is not a head yet."""
+
+import json
 
 import bpy
 
@@ -157,7 +160,6 @@ class MIMETIC_PT_speech(_HeadPanel, bpy.types.Panel):
     bl_label = "Speech"
 
     def draw(self, context):
-        import json
 
         layout = self.layout
         skin = head_root(context.active_object)
@@ -195,4 +197,43 @@ class MIMETIC_PT_speech(_HeadPanel, bpy.types.Panel):
                 col.label(text=f"Error: {r['rms_mm']:.3f} mm RMS, {r['max_mm']:.3f} mm max")
 
 
-CLASSES = (MIMETIC_PT_head, MIMETIC_PT_muscles, MIMETIC_PT_muscle_editor, MIMETIC_PT_speech)
+class MIMETIC_PT_scan(_Sidebar, bpy.types.Panel):
+    """A mesh that is not (yet) a Mimetic head: the scan steps, and the figures of the step that made it."""
+
+    bl_idname = "MIMETIC_PT_scan"
+    bl_label = "Scan"
+
+    @classmethod
+    def poll(cls, context):
+        obj = context.active_object
+        return obj is not None and obj.type == 'MESH' and head_root(obj) is None or (
+            obj is not None and bool(getattr(obj.mimetic, "scan_report", "")))
+
+    def draw(self, context):
+        layout = self.layout
+        obj = context.active_object
+        col = layout.column(align=True)
+        if head_root(obj) is None:
+            col.label(text=f"{obj.name}: {len(obj.data.vertices)} vertices, {len(obj.data.polygons)} faces",
+                      icon='MESH_DATA')
+            col.operator("mimetic.clean_scan", icon='BRUSH_DATA')
+            col.operator("mimetic.decimate_scan", icon='MOD_DECIM')
+            col.operator("mimetic.make_head_from_scan", icon='USER')
+        if obj.mimetic.scan_report:
+            try:
+                r = json.loads(obj.mimetic.scan_report)
+            except ValueError:
+                return
+            box = layout.box().column(align=True)
+            for name, step in r.get("steps", {}).items():
+                b, a = step["before"], step["after"]
+                box.label(text=f"{name.title()}: {b['triangles']} → {a['triangles']} triangles, "
+                               f"{step['seconds']:.2f} s")
+                if "max_error_mm" in step:
+                    box.label(text=f"  error {step['max_error_mm']:.2f} mm max, {step['rms_error_mm']:.2f} mm RMS")
+                if "min_angle_p5_deg" in step:
+                    box.label(text=f"  min angle (5th pct.) {step['min_angle_p5_deg']:.1f}°, longest edge "
+                                   f"{step['longest_over_mean_edge']:.1f}× mean")
+
+
+CLASSES = (MIMETIC_PT_head, MIMETIC_PT_scan, MIMETIC_PT_muscles, MIMETIC_PT_muscle_editor, MIMETIC_PT_speech)

@@ -47,6 +47,36 @@ def _positive(option):
 _faces = _positive("--faces")
 
 
+def _nonnegative(option):
+    """An argparse type: a number >= 0, named `option` in its error."""
+    def parse(text):
+        try:
+            x = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{option} must be a number, got {text!r}") from None
+        if not x >= 0 or math.isinf(x):
+            raise argparse.ArgumentTypeError(f"{option} must be a finite number >= 0, got {text}")
+        return x
+    return parse
+
+
+SCAN_SUFFIXES = (".ply", ".obj", ".stl", ".glb", ".gltf")
+AXES = ("auto", "+x", "-x", "+y", "-y", "+z", "-z")
+
+
+def _scan_options(parser):
+    """IN, --out, --json, and how to read the scan (units, axes, landmarks)."""
+    parser.add_argument("input", metavar="IN", help="the scan: " + ", ".join(SCAN_SUFFIXES))
+    parser.add_argument("--out", required=True, metavar="OUT", help="the result")
+    parser.add_argument("--json", metavar="REPORT", help="write what each step did and cost as JSON")
+    parser.add_argument("--landmarks", metavar="JSON", help="landmarks on the scan, in its own coordinates")
+    parser.add_argument("--units", choices=("auto", "mm", "cm", "m"), default="auto",
+                        help="the scan's unit (auto: from the head's size)")
+    parser.add_argument("--up", choices=AXES, default="auto", help="the scan's up axis (auto: from the mesh)")
+    parser.add_argument("--forward", choices=AXES, default="auto",
+                        help="the direction the scan's face looks (auto: from the mesh)")
+
+
 def _head_option(parser):
     parser.add_argument("--head", metavar="FILE.blend",
                         help="a .blend holding one Mimetic head (default: the generic head)")
@@ -131,6 +161,50 @@ def build_parser():
     prev.add_argument("--head-motion", action="store_true", help="seeded head motion")
     prev.add_argument("--json", metavar="FILE", help="write the figures as JSON")
     prev.set_defaults(func=run_preview)
+    dec = sub.add_parser("decimate", help="decimate a scan by edge collapse with a bounded mm error; write the mesh",
+                         description="Decimate a scan (PLY, OBJ, STL, glTF) by edge collapse on quadrics (paper "
+                                     "§3.1): at most --triangles N triangles, never farther than --max-error-mm from "
+                                     "the scan (checked on dense samples), with a floor on triangle angles and a cap "
+                                     "on edge length. With both a count and a bound it stops at whichever comes "
+                                     "first. OUT is written in IN's own units and axes.")
+    _scan_options(dec)
+    dec.add_argument("--triangles", type=_positive("--triangles"), metavar="N", help="target triangle count")
+    dec.add_argument("--max-error-mm", type=_nonnegative("--max-error-mm"), metavar="E",
+                     help="one-sided distance bound from the scan to the result, mm")
+    dec.add_argument("--max-edge-mm", type=_nonnegative("--max-edge-mm"), metavar="L", help="longest edge, mm")
+    dec.add_argument("--min-angle", type=_nonnegative("--min-angle"), default=20.0, metavar="DEG",
+                     help="no collapse makes a triangle angle smaller than this (20)")
+    dec.add_argument("--symmetric", action="store_true", help="keep left/right symmetry")
+    dec.set_defaults(func=run_scan_step, step="decimate")
+    clean = sub.add_parser("clean", help="clean up a scan: duplicates, bad faces, holes, noise",
+                           description="Clean up a scan: duplicate vertices merged, degenerate faces removed, the "
+                                       "largest part kept (others reported), non-manifold edges repaired, orientation "
+                                       "made consistent, holes up to --fill-holes-mm filled and faired, optional "
+                                       "Taubin denoising. OUT is written in IN's own units and axes.")
+    _scan_options(clean)
+    clean.add_argument("--fill-holes-mm", type=_nonnegative("--fill-holes-mm"), default=150.0, metavar="P",
+                       help="fill holes whose rim is shorter than P mm (150); 0 fills none")
+    clean.add_argument("--denoise-mm", type=_nonnegative("--denoise-mm"), default=0.0, metavar="D",
+                       help="Taubin smoothing of about D mm mean displacement (0: none)")
+    clean.add_argument("--all-parts", action="store_true", help="keep every connected part, not only the largest")
+    clean.set_defaults(func=run_scan_step, step="clean")
+    hfs = sub.add_parser("head-from-scan", help="the whole scan chain: a Mimetic head from a scan, in a .blend",
+                         description="Make a Mimetic head from a scan: read and normalise it (units, axes), clean "
+                                     "it, cut the mouth open and make room for the eyes, decimate it to a "
+                                     "simulation cage that drives the full scan, fit the generic skull, jaw, eyes, "
+                                     "teeth and tongue by the landmarks (--landmarks, a JSON file in the scan's "
+                                     "coordinates), and write OUT.blend.")
+    _scan_options(hfs)
+    hfs.add_argument("--triangles", type=_positive("--triangles"), default=3500, metavar="N",
+                     help="cage triangles (3500)")
+    hfs.add_argument("--max-error-mm", type=_nonnegative("--max-error-mm"), default=1.0, metavar="E",
+                     help="cage error bound, mm (1.0)")
+    hfs.add_argument("--no-clean", action="store_true", help="skip the clean-up")
+    hfs.add_argument("--no-openings", action="store_true", help="do not cut the mouth or touch the eyes")
+    hfs.add_argument("--eyes", choices=("flatten", "remove", "keep"), default="flatten",
+                     help="what happens to the scanned eyeballs (flatten)")
+    hfs.add_argument("--no-cage", action="store_true", help="simulate the scan itself, not a decimated cage")
+    hfs.set_defaults(func=run_scan_step, step="head-from-scan")
     bench = sub.add_parser("bench", help="run a benchmark from a checkout's tests/benchmarks (prints tables)",
                            description="Run tests/benchmarks/NAME.py of a Mimetic checkout: it prints tables, and "
                                        "with --json/--png writes its figures and a plot. The benchmarks live in the "
@@ -357,6 +431,31 @@ def run_preview(args):
     print(f"mimetic: preview {stats['displayed']} frames at {stats['display_fps']:.0f} fps, "
           f"{stats['main_ms_per_frame']:.2f} ms per frame on the main thread, {stats['sim_keyframes_per_s']:.0f} "
           f"simulation key frames/s, waits S {stats['waits_sim']} R {stats['waits_render']}")
+    return 0
+
+
+def run_scan_step(args):
+    """decimate, clean and head-from-scan: check the paths, then run the step (addon.cli.scan)."""
+    if not os.path.isfile(args.input):
+        raise UsageError(f"{os.path.abspath(args.input)}: no such scan file")
+    if args.landmarks is not None and not os.path.isfile(args.landmarks):
+        raise UsageError(f"--landmarks {os.path.abspath(args.landmarks)}: no such file")
+    if args.step == "head-from-scan":
+        out = writable_file(args.out, "--out", ".blend")
+    else:
+        suffix = os.path.splitext(args.out)[1].lower()
+        if suffix not in SCAN_SUFFIXES:
+            raise UsageError(f"--out {args.out} must end in one of {', '.join(SCAN_SUFFIXES)}")
+        out = writable_file(args.out, "--out", suffix)
+    if args.step == "decimate" and args.triangles is None and args.max_error_mm is None:
+        raise UsageError("decimate needs --triangles N, --max-error-mm E or both")
+    report_path = writable_file(args.json, "--json", ".json") if args.json else None
+    from . import scan
+
+    report = scan.run(args, out)
+    if report_path:
+        with open(report_path, "w", encoding="utf-8") as fh:
+            json.dump(report, fh, indent=1, default=scan.jsonable)
     return 0
 
 

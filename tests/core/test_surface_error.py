@@ -7,6 +7,7 @@ from mimetic.core.errors import MimeticError
 from mimetic.core.geometry.geodesic import geodesic_sphere
 from mimetic.core.geometry.mesh_quality import min_angles_deg, quality_report, region_density
 from mimetic.core.geometry.surface_error import distance_to_surface, sample_surface, surface_error
+from tests.brute_force import point_triangle_distances
 
 
 def _grid(n, size, z=0.0):
@@ -46,22 +47,8 @@ def test_sphere_error_matches_brute_force():
     w = w * 0.05
     p, _ = sample_surface(v, f, per_mm2=0.5, seed=1)
     e = distance_to_surface(p, w, g)
-    # Brute force: distance to each triangle's plane when the projection is inside, else to its edges.
-    def point_triangle(q, a, b, c):
-        best = np.inf
-        n = np.cross(b - a, c - a)
-        n /= np.linalg.norm(n)
-        x = q - np.dot(q - a, n) * n
-        inside = all(np.dot(np.cross(t1 - t0, x - t0), n) >= 0 for t0, t1 in ((a, b), (b, c), (c, a)))
-        if inside:
-            return abs(np.dot(q - a, n))
-        for s0, s1 in ((a, b), (b, c), (c, a)):
-            t = np.clip(np.dot(q - s0, s1 - s0) / np.dot(s1 - s0, s1 - s0), 0, 1)
-            best = min(best, np.linalg.norm(q - (s0 + t * (s1 - s0))))
-        return best
-    pick = np.random.default_rng(0).choice(len(p), 60, replace=False)
-    brute = [min(point_triangle(p[i], *w[t]) for t in g) for i in pick]
-    assert np.allclose(e.distances[pick], brute, atol=1e-12)
+    pick = np.random.default_rng(0).choice(len(p), 200, replace=False)
+    assert np.allclose(e.distances[pick], point_triangle_distances(p[pick], w, g), atol=1e-12)
     # The inscribed polyhedron's worst gap is near its face centres: below the sphere's sagitta for its edge.
     assert 0 < e.max_mm < 50.0 * (1 - np.cos(np.arcsin(np.max(np.linalg.norm(w[g[:, 0]] - w[g[:, 1]], axis=1))
                                                              / 0.05)))
