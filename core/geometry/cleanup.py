@@ -369,6 +369,10 @@ def clean_mesh(vertices: np.ndarray, faces: np.ndarray, *, merge: bool = True, l
         return v, f2, {"degenerate_faces": k}
     step("remove degenerate faces", _degenerate)
 
+    def _unreferenced():
+        v2, f2, kept = drop_unreferenced_vertices(v, f)
+        return v2, f2, {"unreferenced_vertices": len(v) - len(kept)}
+
     if repair:
         def _edges():
             f2, k = repair_nonmanifold_edges(f, len(v))
@@ -376,9 +380,9 @@ def clean_mesh(vertices: np.ndarray, faces: np.ndarray, *, merge: bool = True, l
         step("repair non-manifold edges", _edges)
 
         def _bowties():
-            v2, f2, _ = drop_unreferenced_vertices(v, f)
-            v3, f3, k = split_nonmanifold_vertices(v2, f2)
-            return v3, f3, {"split_vertices": k}
+            v2, f2, k = split_nonmanifold_vertices(v, f)
+            return v2, f2, {"split_vertices": k}
+        step("drop unreferenced vertices", _unreferenced)
         step("split bow-tie vertices", _bowties)
 
     if largest_component:
@@ -387,9 +391,6 @@ def clean_mesh(vertices: np.ndarray, faces: np.ndarray, *, merge: bool = True, l
             return v, f2, {"components": len(removed) + 1, "removed_component_faces": removed}
         step("keep largest component", _largest)
 
-    def _unreferenced():
-        v2, f2, kept = drop_unreferenced_vertices(v, f)
-        return v2, f2, {"unreferenced_vertices": len(v) - len(kept)}
     step("drop unreferenced vertices", _unreferenced)
 
     if orient:

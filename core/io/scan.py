@@ -19,18 +19,17 @@ import numpy as np
 from ..anatomy.generic_head import shared_generic_head
 from ..anatomy.head import Head
 from ..errors import MimeticError
+from ..fitting.head_frame import detect_head_frame
 from ..fitting.head_on_scan import fit_head_to_scan
-from ..geometry.cleanup import connected_components, merge_duplicate_vertices
+from ..geometry.cleanup import clean_mesh
 from ..geometry.mesh import TriMesh, edges_with_counts
 
-FORMATS = (".ply", ".obj", ".stl")
+FORMATS = (".ply", ".obj", ".stl", ".glb", ".gltf")
 UNIT_FACTORS = {"mm": 0.001, "cm": 0.01, "m": 1.0}       # file unit -> metres
 # A head, chin to crown, is 0.2-0.35 m; with neck and shoulders a scan stands up to ~0.6 m. Unit detection picks
 # the unit that brings the scan's height closest (in ratio) to TYPICAL_HEIGHT_M and within PLAUSIBLE_HEIGHT_M.
 TYPICAL_HEIGHT_M = 0.30
 PLAUSIBLE_HEIGHT_M = (0.12, 1.0)
-# Faces whose area is below this fraction of the squared bounding-box diagonal are degenerate (zero-area slivers).
-DEGENERATE_AREA = 1e-14
 _AXES = {"x": 0, "y": 1, "z": 2}
 
 
@@ -96,9 +95,18 @@ def _read_mesh(path):
     except Exception as exc:  # trimesh raises many types for malformed files
         raise MimeticError(f"{path}: not a readable {path.suffix[1:].upper()} mesh ({type(exc).__name__}: {exc})") \
             from exc
-    if isinstance(loaded, trimesh.Scene):          # OBJ groups, or nothing trimesh could parse
-        meshes = [g for g in loaded.geometry.values() if isinstance(g, trimesh.Trimesh)]
-        loaded = trimesh.util.concatenate(meshes) if meshes else None
+    if isinstance(loaded, trimesh.Scene):          # OBJ groups, glTF node trees, or nothing trimesh could parse
+        if not any(isinstance(g, trimesh.Trimesh) for g in loaded.geometry.values()):
+            loaded = None
+        else:
+            # Every mesh instance placed by its node transform (a glTF scene's meshes sit in their nodes' frames).
+            meshes = []
+            for node in loaded.graph.nodes_geometry:
+                transform, name = loaded.graph[node]
+                g = loaded.geometry.get(name)
+                if isinstance(g, trimesh.Trimesh):
+                    meshes.append(g.copy().apply_transform(transform))
+            loaded = trimesh.util.concatenate(meshes) if meshes else None
     if loaded is None:
         return np.zeros((0, 3)), np.zeros((0, 3), np.int64)
     vertices = np.asarray(loaded.vertices, dtype=np.float64).reshape(-1, 3)
@@ -108,11 +116,15 @@ def _read_mesh(path):
 
 def load_scan(path: str | os.PathLike[str], units: str = "auto", up: str = "+y", forward: str = "+z",
               largest_component: bool = False) -> tuple[TriMesh, dict[str, Any]]:
-    """Read a scanned head (PLY, OBJ or STL) into the head frame.
+    """Read a scanned head (PLY, OBJ, STL, glTF or GLB) into the head frame.
 
     path: the file. units: "auto" (from the scan's height, see choose_units), "mm", "cm" or "m". up, forward: the
-    file's up axis and the direction the face looks ("+y", "-z", ...). largest_component: keep only the connected
-    component with the most faces (drops loose bits: hair strands, scanner debris).
+    file's up axis and the direction the face looks ("+y", "-z", ...), or both "auto": found from the mesh
+    (core.fitting.head_frame.detect_head_frame); the report then holds axes_reason, axes_rotation, axes_confidence
+    and axes_doubts (what the guess is unsure of: ask the artist when it is not empty). largest_component: keep
+    only the connected component with the most faces (drops loose bits: hair strands, scanner debris).
+    The clean-up is core.geometry.cleanup.clean_mesh's merge, degenerate-face, component and unreferenced-vertex
+    steps (run clean_mesh on the result for the repairs, hole filling and denoising).
     Returns (TriMesh, report): the mesh with vertices (n, 3) float64 metres in the head frame (+Z up, -Y forward,
     +X subject's left), named after the file, and a report dict: file counts, what was merged and removed, the unit
     factor and why, file_to_head (4, 4) (file coordinates to head frame, units included), height_m, boundary_edges.
@@ -123,7 +135,10 @@ def load_scan(path: str | os.PathLike[str], units: str = "auto", up: str = "+y",
         raise MimeticError(f"{path}: no such scan file")
     if path.suffix.lower() not in FORMATS:
         raise MimeticError(f"{path}: unsupported scan format '{path.suffix}' (use {', '.join(FORMATS)})")
-    R = axes_rotation(up, forward, path)
+    auto = (str(up).lower() == "auto", str(forward).lower() == "auto")
+    if auto[0] != auto[1]:
+        raise MimeticError(f"{path}: up and forward must both be 'auto' or both be given axes")
+    R = None if auto[0] else axes_rotation(up, forward, path)
     vertices, faces = _read_mesh(path)
     report = {"path": str(path), "format": path.suffix.lower()[1:], "file_vertices": len(vertices),
               "file_faces": len(faces)}
@@ -138,33 +153,21 @@ def load_scan(path: str | os.PathLike[str], units: str = "auto", up: str = "+y",
     if faces.min() < 0 or faces.max() >= len(vertices):
         raise MimeticError(f"{path}: a face refers to a vertex that does not exist")
 
-    vertices, faces, report["merged_vertices"] = merge_duplicate_vertices(vertices, faces)
-    # Degenerate faces: a repeated vertex (often after merging) or zero area.
-    tri = vertices[faces]
-    diag2 = float(np.sum(np.ptp(vertices, axis=0) ** 2))
-    area2 = np.sum(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]) ** 2, axis=1)
-    repeated = (faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2]) | (faces[:, 0] == faces[:, 2])
-    degenerate = repeated | (area2 <= (2 * DEGENERATE_AREA * diag2) ** 2)
-    faces = faces[~degenerate]
-    report["degenerate_faces"] = int(degenerate.sum())
-    if len(faces) == 0:
-        raise MimeticError(f"{path}: every face is degenerate (zero area)")
-    report["removed_component_faces"] = 0
-    report["components"] = None
-    if largest_component:
-        label = connected_components(faces, len(vertices))
-        face_label = label[faces[:, 0]]
-        ids, counts = np.unique(face_label, return_counts=True)
-        keep = face_label == ids[np.argmax(counts)]
-        report["components"] = int(len(ids))
-        report["removed_component_faces"] = int((~keep).sum())
-        faces = faces[keep]
-    used = np.zeros(len(vertices), bool)
-    used[faces.ravel()] = True
-    report["unreferenced_vertices"] = int((~used).sum())
-    remap = np.cumsum(used) - 1
-    vertices, faces = vertices[used], remap[faces]
-
+    vertices, faces, cleaned = clean_mesh(vertices, faces, largest_component=largest_component, repair=False,
+                                          orient=False, fill_holes_max_mm=0.0, name=str(path))
+    removed = cleaned["removed_component_faces"]
+    report.update(merged_vertices=cleaned["merged_vertices"], degenerate_faces=cleaned["degenerate_faces"],
+                  components=cleaned["components"], removed_component_faces=int(sum(removed)),
+                  removed_component_face_counts=removed, unreferenced_vertices=cleaned["unreferenced_vertices"],
+                  cleanup_steps=cleaned["steps"])
+    if R is None:
+        guess = detect_head_frame(vertices, faces)
+        R = guess.rotation
+        report.update(axes_reason=guess.reason, axes_rotation=R, axes_confidence=guess.confidence,
+                      axes_doubts=list(guess.doubts))
+    else:
+        report.update(axes_reason=f"given: up {up}, forward {forward}", axes_rotation=R, axes_confidence=1.0,
+                      axes_doubts=[])
     height = float(np.ptp(vertices @ R[2]))
     factor, unit, why = choose_units(height, units, path)
     file_to_head = np.eye(4)
