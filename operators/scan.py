@@ -23,9 +23,6 @@ class _ScanOperator(MimeticOperator):
 
     units: EnumProperty(name="Units", items=UNIT_ITEMS, default="auto",
                         description="The scan's length unit (Blender units as imported)")
-    up: EnumProperty(name="Up", items=AXIS_ITEMS, default="auto", description="The scan's up axis")
-    forward: EnumProperty(name="Forward", items=AXIS_ITEMS, default="auto",
-                          description="The direction the scan's face looks")
     landmarks_path: StringProperty(name="Landmarks", subtype='FILE_PATH',
                                    description="Landmark JSON (positions in the object's local coordinates); empty: "
                                                "the empties parented to the scan, named after landmarks")
@@ -35,15 +32,13 @@ class _ScanOperator(MimeticOperator):
         obj = context.active_object
         return obj is not None and obj.type == 'MESH'
 
-    def _scan(self, context):
+    def _scan(self, context, up="none", forward="none"):
+        """The active object in the head frame (addon.scan.scan_in_head_frame). Clean-up and decimation keep the
+        scan's axes ("none"): they need its units, not its orientation."""
         from ..addon.scan import scan_in_head_frame
 
         obj = context.active_object
-        mesh, marks, T, report = scan_in_head_frame(obj, context, self.units, self.up, self.forward,
-                                                    self.landmarks_path)
-        for doubt in report.get("doubts", []):
-            self.report({'WARNING'}, f"'{obj.name}': {doubt}")
-        return obj, mesh, marks, T, report
+        return (obj, *scan_in_head_frame(obj, context, self.units, up, forward, self.landmarks_path))
 
     def _finish(self, context, obj, new, report):
         from ..core.io.scan_preparation import summary
@@ -139,6 +134,10 @@ class MIMETIC_OT_make_head_from_scan(_ScanOperator):
     bl_label = "Make Head from Scan"
     bl_options = {'REGISTER', 'UNDO'}
 
+    up: EnumProperty(name="Up", items=AXIS_ITEMS, default="auto", description="The scan's up axis")
+    forward: EnumProperty(name="Forward", items=AXIS_ITEMS, default="auto",
+                          description="The direction the scan's face looks")
+
     clean: BoolProperty(name="Clean Up", default=True)
     denoise_mm: FloatProperty(name="Denoise", default=0.0, min=0.0, soft_max=1.0,
                               description="Taubin smoothing, about this mean displacement (mm)")
@@ -155,9 +154,16 @@ class MIMETIC_OT_make_head_from_scan(_ScanOperator):
 
     def run(self, context):
         from ..addon.scan import place_like, write_scan_head
+        from ..core.errors import MimeticError
         from ..core.io.scan_preparation import ScanSettings, prepare_scan
 
-        obj, mesh, marks, T, normalised = self._scan(context)
+        if (self.up == "auto") != (self.forward == "auto"):
+            raise MimeticError("set both Up and Forward, or leave both on Auto")
+        obj, mesh, marks, T, normalised = self._scan(context, self.up, self.forward)
+        if normalised["axes_doubts"]:
+            # A guess the code is unsure of is not taken silently: the artist says which way the head looks.
+            raise MimeticError(f"'{obj.name}': cannot tell which way the head faces ("
+                               + "; ".join(normalised["axes_doubts"]) + ") — set Up and Forward")
         settings = ScanSettings(clean=self.clean, denoise_mm=self.denoise_mm, openings=self.openings,
                                 eyes=self.eyes, decimate=self.decimate, triangles=self.triangles,
                                 max_error_mm=self.max_error_mm or None)

@@ -135,41 +135,78 @@ def load_scan(path: str | os.PathLike[str], units: str = "auto", up: str = "+y",
         raise MimeticError(f"{path}: no such scan file")
     if path.suffix.lower() not in FORMATS:
         raise MimeticError(f"{path}: unsupported scan format '{path.suffix}' (use {', '.join(FORMATS)})")
-    auto = (str(up).lower() == "auto", str(forward).lower() == "auto")
-    if auto[0] != auto[1]:
-        raise MimeticError(f"{path}: up and forward must both be 'auto' or both be given axes")
-    R = None if auto[0] else axes_rotation(up, forward, path)
+    _check_axes(up, forward, path)
     vertices, faces = _read_mesh(path)
-    report = {"path": str(path), "format": path.suffix.lower()[1:], "file_vertices": len(vertices),
-              "file_faces": len(faces)}
+    fmt = path.suffix.lower()[1:]
     if len(vertices) == 0:
-        raise MimeticError(f"{path}: no vertices or faces could be read — is it really a {report['format'].upper()} "
-                           f"mesh?")
+        raise MimeticError(f"{path}: no vertices or faces could be read — is it really a {fmt.upper()} mesh?")
     if len(faces) == 0:
         raise MimeticError(f"{path}: the file holds no faces ({len(vertices)} vertices) — a mesh is needed, not a "
                            f"point cloud")
-    if not np.isfinite(vertices).all():
-        raise MimeticError(f"{path}: {int((~np.isfinite(vertices)).any(axis=1).sum())} vertices are not finite")
-    if faces.min() < 0 or faces.max() >= len(vertices):
-        raise MimeticError(f"{path}: a face refers to a vertex that does not exist")
+    mesh, report = normalise_scan(vertices, faces, name=str(path), units=units, up=up, forward=forward,
+                                  largest_component=largest_component)
+    mesh.name = path.stem
+    return mesh, {"path": str(path), "format": fmt, **report}
 
+
+def _check_axes(up, forward, name):
+    keywords = ("auto", "none")
+    for word in keywords:
+        if (str(up).lower() == word) != (str(forward).lower() == word):
+            raise MimeticError(f"{name}: up and forward must both be '{word}' or both be given axes")
+    if str(up).lower() not in keywords:
+        axes_rotation(up, forward, name)
+
+
+def normalise_scan(vertices: np.ndarray, faces: np.ndarray, *, name: str = "scan", units: str = "auto",
+                   up: str = "+y", forward: str = "+z", landmarks: Mapping[str, np.ndarray] | None = None,
+                   largest_component: bool = False) -> tuple[TriMesh, dict[str, Any]]:
+    """A scan's mesh, in its own units and axes, brought into the head frame (metres, +Z up, -Y forward).
+
+    vertices: (n, 3) float64, the scan's units and axes. faces: (m, 3) int. name: for messages (a file or an object).
+    units: "auto" (from the head's size, see choose_units), "mm", "cm" or "m". up, forward: the scan's up axis and
+    the direction its face looks ("+y", "-z", ...); both "auto": found from the mesh, or from `landmarks` (name ->
+    (3,), the scan's coordinates) when given (core.fitting.head_frame.detect_head_frame; the report's axes_doubts
+    say what the guess is unsure of); both "none": the axes are kept as they are (for steps that do not need the
+    head's orientation, such as decimation) and the units come from the largest extent.
+    The light clean-up of core.geometry.cleanup.clean_mesh runs first (exact duplicates merged, degenerate faces
+    and unreferenced vertices removed; with largest_component, only the largest part kept).
+    Returns (TriMesh, report): vertices (n, 3) float64 metres, head frame; the report holds counts, what was
+    merged and removed, units, unit_factor and unit_reason, axes_reason, axes_rotation, axes_confidence, axes_doubts,
+    file_to_head (4, 4) (scan coordinates to head frame, units included), height_m, bounds_m, boundary_edges.
+    Raises MimeticError naming `name` for an empty or non-finite mesh, bad indices or an implausible size.
+    """
+    _check_axes(up, forward, name)
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
+    report: dict[str, Any] = {"file_vertices": len(vertices), "file_faces": len(faces)}
     vertices, faces, cleaned = clean_mesh(vertices, faces, largest_component=largest_component, repair=False,
-                                          orient=False, fill_holes_max_mm=0.0, name=str(path))
+                                          orient=False, fill_holes_max_mm=0.0, name=name)
     removed = cleaned["removed_component_faces"]
     report.update(merged_vertices=cleaned["merged_vertices"], degenerate_faces=cleaned["degenerate_faces"],
                   components=cleaned["components"], removed_component_faces=int(sum(removed)),
                   removed_component_face_counts=removed, unreferenced_vertices=cleaned["unreferenced_vertices"],
                   cleanup_steps=cleaned["steps"])
-    if R is None:
-        guess = detect_head_frame(vertices, faces)
+    mode = str(up).lower()
+    if mode == "auto":
+        try:
+            guess = detect_head_frame(vertices, faces, dict(landmarks) if landmarks else None)
+        except MimeticError as e:
+            raise MimeticError(f"{name}: {e}") from None
         R = guess.rotation
         report.update(axes_reason=guess.reason, axes_rotation=R, axes_confidence=guess.confidence,
                       axes_doubts=list(guess.doubts))
+        height = float(np.ptp(vertices @ R[2]))
+    elif mode == "none":
+        R = np.eye(3)
+        report.update(axes_reason="kept as they are", axes_rotation=R, axes_confidence=1.0, axes_doubts=[])
+        height = float(np.ptp(vertices, axis=0).max())
     else:
+        R = axes_rotation(up, forward, name)
         report.update(axes_reason=f"given: up {up}, forward {forward}", axes_rotation=R, axes_confidence=1.0,
                       axes_doubts=[])
-    height = float(np.ptp(vertices @ R[2]))
-    factor, unit, why = choose_units(height, units, path)
+        height = float(np.ptp(vertices @ R[2]))
+    factor, unit, why = choose_units(height, units, name)
     file_to_head = np.eye(4)
     file_to_head[:3, :3] = factor * R
     head_vertices = vertices @ file_to_head[:3, :3].T
@@ -179,7 +216,24 @@ def load_scan(path: str | os.PathLike[str], units: str = "auto", up: str = "+y",
                   height_m=float(np.ptp(head_vertices[:, 2])),
                   bounds_m=[head_vertices.min(axis=0).tolist(), head_vertices.max(axis=0).tolist()],
                   boundary_edges=int(np.sum(counts == 1)))
-    return TriMesh(head_vertices, faces.astype(np.int32), name=path.stem), report
+    return TriMesh(head_vertices, faces.astype(np.int32), name=Path(name).stem), report
+
+
+def write_scan(path: str | os.PathLike[str], mesh: TriMesh, scan_report: Mapping[str, Any]) -> None:
+    """Write `mesh` (head frame, metres) to `path` (PLY, OBJ, STL, glTF or GLB by its suffix) in the scan's own
+    units and axes: scan_report's file_to_head (normalise_scan's or load_scan's) undone. Raises MimeticError naming
+    the file when it cannot be written."""
+    import trimesh
+
+    path = Path(path)
+    if path.suffix.lower() not in FORMATS:
+        raise MimeticError(f"{path}: cannot write '{path.suffix}' (use {', '.join(FORMATS)})")
+    T = np.linalg.inv(np.asarray(scan_report["file_to_head"], float))
+    v = mesh.vertices @ T[:3, :3].T + T[:3, 3]
+    try:
+        trimesh.Trimesh(v, np.asarray(mesh.faces), process=False).export(str(path))
+    except (OSError, ValueError) as e:
+        raise MimeticError(f"{path}: cannot write the mesh ({e})") from None
 
 
 def read_landmarks(path: str | os.PathLike[str],

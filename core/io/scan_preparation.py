@@ -106,7 +106,7 @@ def prepare_scan(mesh: TriMesh, landmarks: Mapping[str, np.ndarray] | None = Non
 
         step("clean", lambda v, f: clean_mesh(v, f, largest_component=settings.largest_component,
                                               fill_holes_max_mm=settings.fill_holes_max_mm,
-                                              denoise_mm=settings.denoise_mm))
+                                              denoise_mm=settings.denoise_mm, name=mesh.name))
     if settings.openings:
         from ..fitting.openings import prepare_openings
 
