@@ -104,9 +104,20 @@ def prepare_scan(mesh: TriMesh, landmarks: Mapping[str, np.ndarray] | None = Non
     if settings.clean:
         from ..geometry.cleanup import clean_mesh
 
-        step("clean", lambda v, f: clean_mesh(v, f, largest_component=settings.largest_component,
-                                              fill_holes_max_mm=settings.fill_holes_max_mm,
-                                              denoise_mm=settings.denoise_mm, name=mesh.name))
+        def clean(v, f):
+            cv, cf, rep = clean_mesh(v, f, largest_component=settings.largest_component,
+                                     fill_holes_max_mm=settings.fill_holes_max_mm, denoise_mm=settings.denoise_mm,
+                                     name=mesh.name)
+            if settings.denoise_mm > 0:
+                # Only denoising moves the surface (merges, repairs and fills keep every scanned point on it), so
+                # only then is there an error to measure: the scan's own surface to the smoothed one.
+                from ..geometry.surface_error import surface_error
+
+                t = time.perf_counter()
+                rep.update(surface_error(v, f, cv, cf).as_dict(), verify_seconds=time.perf_counter() - t)
+            return cv, cf, rep
+
+        step("clean", clean)
     if settings.openings:
         from ..fitting.openings import prepare_openings
 
@@ -133,9 +144,10 @@ def prepare_scan(mesh: TriMesh, landmarks: Mapping[str, np.ndarray] | None = Non
     report: dict[str, Any] = {"steps": steps, "input": _counts(mesh.vertices, mesh.faces),
                               "dense": _counts(dense.vertices, dense.faces), "cage": _counts(cage.vertices, cage.faces),
                               "triangles": int(len(cage.faces)), "seconds": time.perf_counter() - t_all}
-    dec = steps.get("decimate", {})
-    report["max_error_mm"] = float(dec.get("max_error_mm", 0.0))
-    report["rms_error_mm"] = float(dec.get("rms_error_mm", 0.0))
+    # The chain's error: the last step that moved the surface (decimation, else denoising), from its own input.
+    moved = [s for s in (steps.get("decimate"), steps.get("clean")) if s and "max_error_mm" in s]
+    report["max_error_mm"] = float(moved[0]["max_error_mm"]) if moved else 0.0
+    report["rms_error_mm"] = float(moved[0]["rms_error_mm"]) if moved else 0.0
     return PreparedScan(dense, cage, marks, report)
 
 
