@@ -1,0 +1,996 @@
+"""Decimation of a scanned surface by edge collapse on quadrics, with a guaranteed distance bound (paper §3.1: "a
+decimated version with a few thousand triangles ... 1–2 mm distance error from the point of the original mesh to the
+surface of the new mesh", triangles of similar size, detail kept at the eyes and mouth).
+
+The collapse order is Garland & Heckbert 1997 ("Surface simplification using quadric error metrics"): each vertex
+carries the area-weighted sum of the squared-distance quadrics of its faces' planes, an edge's cost is the smallest
+value of the summed quadric of its ends (3x3 solve, endpoints or midpoint when it is ill-conditioned), and the
+cheapest edge goes first. Open boundaries (neck cut, mouth slit, eye openings) get constraint quadrics (planes
+through each boundary edge perpendicular to its face, G&H §6.1), boundary vertices only slide along their boundary,
+and an interior vertex collapsing onto a boundary goes to the boundary vertex.
+
+A collapse is refused when it would flip or fold a face (normal change over a limit), make a triangle sharper than an
+angle floor (unless it is sharper already and gets better), make an edge longer than a cap, break the link condition
+(Dey et al. 1999: the result stays a 2-manifold) or, with a distance bound, move the surface away from the original
+by more than the bound. The bound is tracked on points of the original surface (its vertices plus coarse area
+samples), each assigned to the current face nearest to it: a collapse re-measures the points of the faces it
+changes against the new local faces only, which over-estimates the true distance (the nearest face could be
+elsewhere), so the check errs on the safe side. After the collapses, edge flips that raise the minimum angle run
+under the same checks. The result is then verified on dense area-uniform samples (core.geometry.surface_error), and
+rerun with a tighter internal bound when a point between the tracked ones is found beyond the bound.
+"""
+
+import math
+import time
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from ..errors import MimeticError
+from ..jit import LazyKernels
+from .mesh import manifold_problems
+from .mesh_quality import quality_report
+from .surface_error import distance_to_surface, sample_surface
+
+# The internal bound is this fraction of the asked one, leaving room for the dense verification samples that lie
+# between the tracked ones.
+_BOUND_MARGIN = 0.92
+# Tracked area samples per mm^2 on top of the original vertices: the vertices of a scan are already
+# far denser than the decimated mesh, the samples (2 mm apart) cover long thin triangles of the original.
+_TRACK_PER_MM2 = 0.25
+# Verification failures are rerun at most this many times, each with the internal bound shrunk by the overshoot.
+_MAX_RETRIES = 3
+# Boundary constraint planes weigh this much per squared metre of boundary edge (G&H §6.1 use a large penalty; the
+# plane quadrics weigh their face's area, so this keeps boundaries about ten times stiffer than the surface).
+_BOUNDARY_WEIGHT = 10.0
+# An optimal position farther than this many edge lengths from the edge's midpoint is an ill-conditioned solve.
+_MAX_JUMP = 1.5
+# Faces around one vertex the kernels handle; a vertex with more neighbours is left alone.
+_RING = 256
+# A flip must raise the smaller minimum angle of its two faces by this much (radians), so flips do not oscillate.
+_FLIP_GAIN = math.radians(0.5)
+# Flips keep the surface nearly where it was: the two faces' normals differ by at most this (degrees) before a flip,
+# on top of the normal-change limit (without a distance bound this is what keeps flips from cutting corners).
+_FLIP_DIHEDRAL_DEG = 20.0
+_FLIP_PASSES = 4
+# Relative area below which a triangle counts as degenerate (against the squared mean edge length).
+_DEGENERATE = 1e-10
+
+_STOPPED = ("triangles", "max_error", "no_valid_collapse")
+
+
+class Decimation(NamedTuple):
+    """A decimated mesh: vertices (k, 3) float64 metres, faces (t, 3) int32 (counter-clockwise as the input), and
+    report, a dict of what was done (counts, errors in mm, quality, seconds, why it stopped)."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    report: dict[str, Any]
+
+
+# --------------------------------------------------------------------------------------------------------------------
+# Numba kernels (core.jit). The small vector helpers are repeated here rather than imported: numba's disk cache only
+# notices edits to the kernel's own file.
+
+_kernel = LazyKernels(globals())
+
+
+@_kernel
+def _pt(x, i):
+    return (x[i, 0], x[i, 1], x[i, 2])
+
+
+@_kernel
+def _minus(a, b):
+    return (a[0] - b[0], a[1] - b[1], a[2] - b[2])
+
+
+@_kernel
+def _inner(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+@_kernel
+def _outer(a, b):
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+@_kernel
+def _segment_d2(p, a, b):
+    ab = _minus(b, a)
+    ap = _minus(p, a)
+    den = _inner(ab, ab)
+    t = 0.0 if den <= 0.0 else min(max(_inner(ap, ab) / den, 0.0), 1.0)
+    d = (ap[0] - t * ab[0], ap[1] - t * ab[1], ap[2] - t * ab[2])
+    return _inner(d, d)
+
+
+@_kernel
+def _triangle_d2(p, a, b, c):
+    """Squared distance from p to triangle abc: to its plane when p projects inside, else to its nearest side."""
+    e0 = _minus(b, a)
+    e1 = _minus(c, a)
+    n = _outer(e0, e1)
+    nn = _inner(n, n)
+    w = _minus(p, a)
+    if nn > 0.0:
+        # Barycentric coordinates of the projection from the areas it spans with each side (s along e0, t along e1).
+        s = _inner(_outer(w, e1), n) / nn
+        t = _inner(_outer(e0, w), n) / nn
+        if s >= 0.0 and t >= 0.0 and s + t <= 1.0:
+            h = _inner(w, n)
+            return h * h / nn
+    return min(_segment_d2(p, a, b), min(_segment_d2(p, b, c), _segment_d2(p, c, a)))
+
+
+@_kernel
+def _min_angle(a, b, c):
+    """The smallest interior angle of triangle abc, radians: the one opposite its shortest side."""
+    la = _inner(_minus(c, b), _minus(c, b))
+    lb = _inner(_minus(a, c), _minus(a, c))
+    lc = _inner(_minus(b, a), _minus(b, a))
+    if la <= lb and la <= lc:
+        u, v = _minus(b, a), _minus(c, a)
+    elif lb <= lc:
+        u, v = _minus(c, b), _minus(a, b)
+    else:
+        u, v = _minus(a, c), _minus(b, c)
+    x = _outer(u, v)
+    return math.atan2(math.sqrt(_inner(x, x)), _inner(u, v))
+
+
+@_kernel
+def _quadric_value(q, x):
+    """x^T A x + 2 b.x + c for the quadric q = (A00 A01 A02 b0 A11 A12 b1 A22 b2 c)."""
+    return (q[0] * x[0] * x[0] + 2.0 * q[1] * x[0] * x[1] + 2.0 * q[2] * x[0] * x[2] + 2.0 * q[3] * x[0]
+            + q[4] * x[1] * x[1] + 2.0 * q[5] * x[1] * x[2] + 2.0 * q[6] * x[1]
+            + q[7] * x[2] * x[2] + 2.0 * q[8] * x[2] + q[9])
+
+
+@_kernel
+def _add_plane(Q, v, n, d, w):
+    """Add w times the squared distance to the plane n.x + d = 0 (n unit) to vertex v's quadric."""
+    Q[v, 0] += w * n[0] * n[0]
+    Q[v, 1] += w * n[0] * n[1]
+    Q[v, 2] += w * n[0] * n[2]
+    Q[v, 3] += w * n[0] * d
+    Q[v, 4] += w * n[1] * n[1]
+    Q[v, 5] += w * n[1] * n[2]
+    Q[v, 6] += w * n[1] * d
+    Q[v, 7] += w * n[2] * n[2]
+    Q[v, 8] += w * n[2] * d
+    Q[v, 9] += w * d * d
+
+
+@_kernel
+def _initial_quadrics(V, F, boundary_weight):
+    """Per-vertex quadrics (n, 10), boundary flags (n,) and the corner lists (head (n,), next (3m,)) of the mesh."""
+    n = V.shape[0]
+    m = F.shape[0]
+    Q = np.zeros((n, 10))
+    vhead = np.full(n, -1, np.int64)
+    cnext = np.full(3 * m, -1, np.int64)
+    for f in range(m):
+        for k in range(3):
+            c = 3 * f + k
+            v = F[f, k]
+            cnext[c] = vhead[v]
+            vhead[v] = c
+    normals = np.zeros((m, 3))
+    for f in range(m):
+        a, b, c = _pt(V, F[f, 0]), _pt(V, F[f, 1]), _pt(V, F[f, 2])
+        x = _outer(_minus(b, a), _minus(c, a))
+        ln = math.sqrt(_inner(x, x))
+        if ln <= 0.0:
+            continue
+        nu = (x[0] / ln, x[1] / ln, x[2] / ln)
+        normals[f, 0], normals[f, 1], normals[f, 2] = nu
+        d = -_inner(nu, a)
+        for k in range(3):
+            _add_plane(Q, F[f, k], nu, d, 0.5 * ln)
+    # Boundary edges: a directed edge whose reverse no face uses. Found per vertex from its corner list.
+    bnd = np.zeros(n, np.bool_)
+    for f in range(m):
+        for k in range(3):
+            i = F[f, k]
+            j = F[f, (k + 1) % 3]
+            twin = False
+            c = vhead[j]
+            while c >= 0:
+                g = c // 3
+                if F[g, (c % 3 + 1) % 3] == i:
+                    twin = True
+                    break
+                c = cnext[c]
+            if twin:
+                continue
+            bnd[i] = True
+            bnd[j] = True
+            e = _minus(_pt(V, j), _pt(V, i))
+            nf = (normals[f, 0], normals[f, 1], normals[f, 2])
+            x = _outer(e, nf)
+            ln = math.sqrt(_inner(x, x))
+            if ln <= 0.0:
+                continue
+            nu = (x[0] / ln, x[1] / ln, x[2] / ln)
+            d = -_inner(nu, _pt(V, i))
+            w = boundary_weight * _inner(e, e)
+            _add_plane(Q, i, nu, d, w)
+            _add_plane(Q, j, nu, d, w)
+    return Q, bnd, vhead, cnext
+
+
+@_kernel
+def _ring(u, vhead, cnext, fdead, out):
+    """The live faces around vertex u into out (when it has room); unlinks dead faces' corners. Returns the count."""
+    n = 0
+    prev = -1
+    c = vhead[u]
+    while c >= 0:
+        nxt = cnext[c]
+        if fdead[c // 3]:
+            if prev < 0:
+                vhead[u] = nxt
+            else:
+                cnext[prev] = nxt
+        else:
+            if n < out.shape[0]:
+                out[n] = c // 3
+            n += 1
+            prev = c
+        c = nxt
+    return n
+
+
+@_kernel
+def _neighbours(u, faces, nf, F, out, shared):
+    """The distinct vertices next to u over faces[:nf] into out, and in shared how many of those faces each is on.
+    Returns the count (-1 when out is too small)."""
+    k = 0
+    for i in range(nf):
+        f = faces[i]
+        for s in range(3):
+            w = F[f, s]
+            if w == u:
+                continue
+            found = -1
+            for j in range(k):
+                if out[j] == w:
+                    found = j
+                    break
+            if found >= 0:
+                shared[found] += 1
+            else:
+                if k >= out.shape[0]:
+                    return -1
+                out[k] = w
+                shared[k] = 1
+                k += 1
+    return k
+
+
+@_kernel
+def _target(a, b, V, Q, bnd, boundary_edge, weight):
+    """Where edge ab collapses to and what it costs (weighted quadric error); cost inf when it must not collapse."""
+    q = (Q[a, 0] + Q[b, 0], Q[a, 1] + Q[b, 1], Q[a, 2] + Q[b, 2], Q[a, 3] + Q[b, 3], Q[a, 4] + Q[b, 4],
+         Q[a, 5] + Q[b, 5], Q[a, 6] + Q[b, 6], Q[a, 7] + Q[b, 7], Q[a, 8] + Q[b, 8], Q[a, 9] + Q[b, 9])
+    pa = _pt(V, a)
+    pb = _pt(V, b)
+    mid = (0.5 * (pa[0] + pb[0]), 0.5 * (pa[1] + pb[1]), 0.5 * (pa[2] + pb[2]))
+    e = _minus(pb, pa)
+    if bnd[a] and bnd[b]:
+        if not boundary_edge:
+            return np.inf, mid
+        # Along the boundary edge only: minimise the quadric on the segment a + t e, t in [0, 1].
+        ae0 = q[0] * e[0] + q[1] * e[1] + q[2] * e[2]
+        ae1 = q[1] * e[0] + q[4] * e[1] + q[5] * e[2]
+        ae2 = q[2] * e[0] + q[5] * e[1] + q[7] * e[2]
+        den = ae0 * e[0] + ae1 * e[1] + ae2 * e[2]
+        slope = (ae0 * pa[0] + ae1 * pa[1] + ae2 * pa[2]) + (q[3] * e[0] + q[6] * e[1] + q[8] * e[2])
+        t = 0.5 if den <= 1e-300 else min(max(-slope / den, 0.0), 1.0)
+        p = (pa[0] + t * e[0], pa[1] + t * e[1], pa[2] + t * e[2])
+        return weight * max(_quadric_value(q, p), 0.0), p
+    if bnd[a]:
+        return weight * max(_quadric_value(q, pa), 0.0), pa
+    if bnd[b]:
+        return weight * max(_quadric_value(q, pb), 0.0), pb
+    # Optimal point: A x = -b by the adjugate, when A is well conditioned against its own scale.
+    a00, a01, a02, a11, a12, a22 = q[0], q[1], q[2], q[4], q[5], q[7]
+    c00 = a11 * a22 - a12 * a12
+    c01 = a02 * a12 - a01 * a22
+    c02 = a01 * a12 - a02 * a11
+    det = a00 * c00 + a01 * c01 + a02 * c02
+    tr = a00 + a11 + a22
+    if tr > 0.0 and abs(det) > 1e-9 * tr * tr * tr:
+        c11 = a00 * a22 - a02 * a02
+        c12 = a01 * a02 - a00 * a12
+        c22 = a00 * a11 - a01 * a01
+        r0, r1, r2 = -q[3], -q[6], -q[8]
+        p = ((c00 * r0 + c01 * r1 + c02 * r2) / det, (c01 * r0 + c11 * r1 + c12 * r2) / det,
+             (c02 * r0 + c12 * r1 + c22 * r2) / det)
+        dm = _minus(p, mid)
+        if _inner(dm, dm) <= _MAX_JUMP * _MAX_JUMP * _inner(e, e):
+            return weight * max(_quadric_value(q, p), 0.0), p
+    best = _quadric_value(q, mid)
+    p = mid
+    ca = _quadric_value(q, pa)
+    if ca < best:
+        best, p = ca, pa
+    cb = _quadric_value(q, pb)
+    if cb < best:
+        best, p = cb, pb
+    return weight * max(best, 0.0), p
+
+
+@_kernel
+def _heap_push(H, size, key, payload):
+    """Push onto a 4-ary min-heap of rows (key, payload) in H (cap, 2) int64, growing it when full; returns (H,
+    size). Four children share a cache line, so a sift touches about one line per level."""
+    if size >= H.shape[0]:
+        grown = np.empty((2 * H.shape[0] + 16, 2), np.int64)
+        grown[:size] = H[:size]
+        H = grown
+    i = size
+    while i > 0:
+        parent = (i - 1) >> 2
+        if H[parent, 0] <= key:
+            break
+        H[i, 0] = H[parent, 0]
+        H[i, 1] = H[parent, 1]
+        i = parent
+    H[i, 0] = key
+    H[i, 1] = payload
+    return H, size + 1
+
+
+@_kernel
+def _heap_pop(H, size):
+    """Remove the top row of the heap (read it before); returns the new size."""
+    size -= 1
+    if size == 0:
+        return 0
+    key = H[size, 0]
+    payload = H[size, 1]
+    i = 0
+    while True:
+        first = 4 * i + 1
+        if first >= size:
+            break
+        child = first
+        last = min(first + 4, size)
+        for c in range(first + 1, last):
+            if H[c, 0] < H[child, 0]:
+                child = c
+        if H[child, 0] >= key:
+            break
+        H[i, 0] = H[child, 0]
+        H[i, 1] = H[child, 1]
+        i = child
+    H[i, 0] = key
+    H[i, 1] = payload
+    return size
+
+
+@_kernel
+def _pack(a, b, stamp):
+    """An edge and the sum of its ends' stamps in one int64 (26 + 26 + 11 bits): a stamp that wrapped around can
+    only let a stale entry through, and every popped entry is checked again from scratch."""
+    return a | (b << 26) | ((stamp & 2047) << 52)
+
+
+@_kernel
+def _push_ring(u, V, Q, bnd, W, F, vhead, cnext, fdead, stamp, H, size, kbuf, kbits, rf, nb, sh):
+    """Push every edge around u with its current cost (its float64 bits as the key: for costs >= 0 they sort as the
+    numbers do)."""
+    nf = _ring(u, vhead, cnext, fdead, rf)
+    if nf > rf.shape[0]:
+        return H, size
+    k = _neighbours(u, rf, nf, F, nb, sh)
+    for i in range(k):
+        w = nb[i]
+        cost, _ = _target(u, w, V, Q, bnd, sh[i] == 1, max(W[u], W[w]))
+        if cost < np.inf:
+            kbuf[0] = cost
+            H, size = _heap_push(H, size, kbits[0], _pack(u, w, stamp[u] + stamp[w]))
+    return H, size
+
+
+@_kernel
+def _points_fit(old, nold, nnew, nv, V, p, a, P, phead, pnext, bound2, scratch, best, bestd):
+    """Whether every tracked point on faces old[:nold] is within the bound of one of the faces nv[:nnew] (vertex
+    triples, with vertex a at p); fills scratch with those points, best with each one's nearest new face (its slot)
+    and bestd with the squared distance to it. Returns the number of points, or -1 when one is too far."""
+    k = 0
+    guess = 0
+    quick2 = 0.25 * bound2
+    for i in range(nold):
+        j = phead[old[i]]
+        while j >= 0:
+            x = _pt(P, j)
+            # Neighbouring points of a list usually share a face: try the last one's first, and keep it when it is
+            # well inside the bound (any face within the bound keeps the guarantee; the nearest is only tidier).
+            c0 = nv[guess, 0]
+            c1 = nv[guess, 1]
+            c2 = nv[guess, 2]
+            d2 = _triangle_d2(x, p if c0 == a else _pt(V, c0), p if c1 == a else _pt(V, c1),
+                              p if c2 == a else _pt(V, c2))
+            if d2 <= quick2:
+                scratch[k] = j
+                best[k] = guess
+                bestd[k] = d2
+                k += 1
+                j = pnext[j]
+                continue
+            dmin = np.inf
+            bi = 0
+            for t in range(nnew):
+                c0 = nv[t, 0]
+                c1 = nv[t, 1]
+                c2 = nv[t, 2]
+                q0 = p if c0 == a else _pt(V, c0)
+                q1 = p if c1 == a else _pt(V, c1)
+                q2 = p if c2 == a else _pt(V, c2)
+                d2 = _triangle_d2(x, q0, q1, q2)
+                if d2 < dmin:
+                    dmin = d2
+                    bi = t
+            if dmin > bound2:
+                return -1
+            scratch[k] = j
+            best[k] = bi
+            bestd[k] = dmin
+            guess = bi
+            k += 1
+            j = pnext[j]
+    return k
+
+
+@_kernel
+def _reassign(measured, nmeasured, newf, npts, scratch, best, bestd, phead, ptail, pnext, emax):
+    """Move the points _points_fit measured (those of faces measured[:nmeasured]) onto their nearest new faces
+    (newf[best]); the measured faces start from an empty list, and a face's emax grows to its points' distances."""
+    for i in range(nmeasured):
+        f = measured[i]
+        phead[f] = -1
+        ptail[f] = -1
+        emax[f] = 0.0
+    for i in range(npts):
+        j = scratch[i]
+        f = newf[best[i]]
+        pnext[j] = phead[f]
+        if phead[f] < 0:
+            ptail[f] = j
+        phead[f] = j
+        emax[f] = max(emax[f], math.sqrt(bestd[i]))
+
+
+@_kernel
+def _collapse_kernel(V, F, W, target_faces, bound2, max_edge2, min_angle, cos_limit, P, pface, boundary_weight):
+    """Collapse edges cheapest first until target_faces remain or none is allowed. Moves V and rewrites F in place;
+    returns (fdead (m,), vdead (n,), live faces, stop code (index in _STOPPED), phead, pnext, bound rejections)."""
+    n = V.shape[0]
+    m = F.shape[0]
+    Q, bnd, vhead, cnext = _initial_quadrics(V, F, boundary_weight)
+    fdead = np.zeros(m, np.bool_)
+    vdead = np.zeros(n, np.bool_)
+    stamp = np.zeros(n, np.int64)
+    dirty = np.zeros(n, np.bool_)
+    npts = P.shape[0]
+    phead = np.full(m, -1, np.int64)
+    ptail = np.full(m, -1, np.int64)
+    pnext = np.full(npts, -1, np.int64)
+    for j in range(npts):
+        f = pface[j]
+        pnext[j] = phead[f]
+        if phead[f] < 0:
+            ptail[f] = j
+        phead[f] = j
+    # emax[f]: an upper bound on the distance from each point assigned to face f to the current surface.
+    emax = np.zeros(m)
+    bound = math.sqrt(bound2) if bound2 >= 0.0 else np.inf
+    scratch = np.empty(npts, np.int64)
+    best = np.empty(npts, np.int64)
+    bestd = np.empty(npts)
+    track = npts > 0 and bound2 >= 0.0
+    ra = np.empty(_RING, np.int64)
+    rb = np.empty(_RING, np.int64)
+    na = np.empty(2 * _RING, np.int64)
+    sa = np.empty(2 * _RING, np.int64)
+    nbv = np.empty(2 * _RING, np.int64)
+    sb = np.empty(2 * _RING, np.int64)
+    old = np.empty(2 * _RING, np.int64)
+    exactf = np.empty(2 * _RING, np.int64)
+    newf = np.empty(2 * _RING, np.int64)
+    nv = np.empty((2 * _RING, 3), np.int64)
+    cap = 4 * m + 16
+    H = np.empty((cap, 2), np.int64)
+    kbuf = np.empty(1)
+    kbits = kbuf.view(np.int64)
+    size = 0
+    for u in range(n):
+        nf = _ring(u, vhead, cnext, fdead, ra)
+        if nf == 0 or nf > _RING:
+            continue
+        k = _neighbours(u, ra, nf, F, na, sa)
+        for i in range(k):
+            w = na[i]
+            if w < u:
+                continue
+            cost, _ = _target(u, w, V, Q, bnd, sa[i] == 1, max(W[u], W[w]))
+            if cost < np.inf:
+                kbuf[0] = cost
+                H, size = _heap_push(H, size, kbits[0], _pack(u, w, 0))
+    live = m
+    stop = 2
+    bound_rejections = 0
+    stats = np.zeros(8, np.int64)
+    while size > 0:
+        stats[0] += 1
+        stats[1] = max(stats[1], size)
+        if live <= target_faces:
+            stop = 0
+            break
+        payload = H[0, 1]
+        size = _heap_pop(H, size)
+        a = payload & 67108863
+        b = (payload >> 26) & 67108863
+        if vdead[a] or vdead[b] or (stamp[a] + stamp[b]) & 2047 != payload >> 52:
+            continue
+        nfa = _ring(a, vhead, cnext, fdead, ra)
+        nfb = _ring(b, vhead, cnext, fdead, rb)
+        stats[2] += 1
+        stats[3] = max(stats[3], nfa)
+        if nfa > _RING or nfb > _RING:
+            continue
+        ka = _neighbours(a, ra, nfa, F, na, sa)
+        kb = _neighbours(b, rb, nfb, F, nbv, sb)
+        if ka < 0 or kb < 0:
+            continue
+        shared_faces = 0
+        for i in range(ka):
+            if na[i] == b:
+                shared_faces = sa[i]
+        if shared_faces == 0 or shared_faces > 2:
+            continue
+        # Link condition: the vertices next to both ends are exactly the far corners of the faces on the edge.
+        common = 0
+        for i in range(ka):
+            for j in range(kb):
+                if na[i] == nbv[j] and na[i] != b:
+                    common += 1
+        if common != shared_faces:
+            dirty[a] = True
+            dirty[b] = True
+            continue
+        if live - shared_faces < 2:
+            continue
+        cost, p = _target(a, b, V, Q, bnd, shared_faces == 1, 1.0)
+        if cost == np.inf:
+            continue
+        # The faces that survive, with b renamed a; each checked for folding, sharpness and long edges.
+        nnew = 0
+        nold = 0
+        ok = True
+        for side in range(2):
+            ring = ra if side == 0 else rb
+            cnt = nfa if side == 0 else nfb
+            for i in range(cnt):
+                f = ring[i]
+                has_a = F[f, 0] == a or F[f, 1] == a or F[f, 2] == a
+                has_b = F[f, 0] == b or F[f, 1] == b or F[f, 2] == b
+                if side == 1 and has_a:
+                    continue                      # on the edge: already listed from a's side
+                old[nold] = f
+                nold += 1
+                if has_a and has_b:
+                    continue                      # on the edge: it disappears
+                for s3 in range(3):
+                    nv[nnew, s3] = a if F[f, s3] == b else F[f, s3]
+                newf[nnew] = f
+                nnew += 1
+                q0 = p if nv[nnew - 1, 0] == a else _pt(V, nv[nnew - 1, 0])
+                q1 = p if nv[nnew - 1, 1] == a else _pt(V, nv[nnew - 1, 1])
+                q2 = p if nv[nnew - 1, 2] == a else _pt(V, nv[nnew - 1, 2])
+                o0, o1, o2 = _pt(V, F[f, 0]), _pt(V, F[f, 1]), _pt(V, F[f, 2])
+                no = _outer(_minus(o1, o0), _minus(o2, o0))
+                e1 = _minus(q1, q0)
+                e2 = _minus(q2, q0)
+                nn = _outer(e1, e2)
+                lo = math.sqrt(_inner(no, no))
+                ln = math.sqrt(_inner(nn, nn))
+                scale = _inner(e1, e1) + _inner(e2, e2)
+                if ln <= 1e-12 * scale:
+                    ok = False
+                    break
+                if lo > 0.0:
+                    cosn = _inner(no, nn) / (lo * ln)
+                    if cosn < cos_limit or cosn <= 0.0:
+                        ok = False
+                        break
+                if min_angle > 0.0:
+                    ang = _min_angle(q0, q1, q2)
+                    if ang < min_angle and ang < _min_angle(o0, o1, o2):
+                        ok = False
+                        break
+                if max_edge2 > 0.0:
+                    # Only the edges at a are new; q - p is zero for a itself.
+                    d0, d1, d2 = _minus(q0, p), _minus(q1, p), _minus(q2, p)
+                    if max(_inner(d0, d0), max(_inner(d1, d1), _inner(d2, d2))) > max_edge2:
+                        ok = False
+                        break
+            if not ok:
+                break
+        if ok:
+            # No two surviving faces on the same three vertices (a collapsed tetrahedron, a folded-over pair).
+            for i in range(nnew):
+                for j in range(i + 1, nnew):
+                    same = 0
+                    for s3 in range(3):
+                        x = nv[i, s3]
+                        if x == nv[j, 0] or x == nv[j, 1] or x == nv[j, 2]:
+                            same += 1
+                    if same == 3:
+                        ok = False
+        if not ok:
+            dirty[a] = True
+            dirty[b] = True
+            continue
+        if track:
+            # A face that keeps its corners but has one of them moved by d moves no point by more than d, and a face
+            # on the edge shrinks onto its far side (p, c), a side of a surviving face; so a face's stored bound plus
+            # its move bounds its points' new distances. Only faces where that breaks the bound are measured.
+            da = math.sqrt(_inner(_minus(p, _pt(V, a)), _minus(p, _pt(V, a))))
+            db = math.sqrt(_inner(_minus(p, _pt(V, b)), _minus(p, _pt(V, b))))
+            nexact = 0
+            for i in range(nold):
+                f = old[i]
+                if phead[f] < 0:
+                    continue
+                ha = F[f, 0] == a or F[f, 1] == a or F[f, 2] == a
+                hb = F[f, 0] == b or F[f, 1] == b or F[f, 2] == b
+                move = max(da, db) if ha and hb else (da if ha else db)
+                if emax[f] + move > bound:
+                    exactf[nexact] = f
+                    nexact += 1
+            npt = 0
+            if nexact:
+                npt = _points_fit(exactf, nexact, nnew, nv, V, p, a, P, phead, pnext, bound2, scratch, best, bestd)
+                if npt < 0:
+                    bound_rejections += 1
+                    dirty[a] = True
+                    dirty[b] = True
+                    continue
+            for t in range(nnew):
+                f = newf[t]
+                ha = F[f, 0] == a or F[f, 1] == a or F[f, 2] == a
+                emax[f] += da if ha else db
+            if nexact:
+                _reassign(exactf, nexact, newf, npt, scratch, best, bestd, phead, ptail, pnext, emax)
+            for i in range(nold):
+                f = old[i]
+                if phead[f] < 0:
+                    continue
+                ha = F[f, 0] == a or F[f, 1] == a or F[f, 2] == a
+                hb = F[f, 0] == b or F[f, 1] == b or F[f, 2] == b
+                if not (ha and hb):
+                    continue
+                # A face on the edge whose points were not measured: they go to a surviving face on its far side.
+                c = F[f, 0] + F[f, 1] + F[f, 2] - a - b
+                r = -1
+                for t in range(nnew):
+                    if nv[t, 0] == c or nv[t, 1] == c or nv[t, 2] == c:
+                        r = newf[t]
+                        break
+                if r < 0:
+                    continue                      # cannot happen: the link condition keeps a face on side (p, c)
+                pnext[ptail[f]] = phead[r]
+                if phead[r] < 0:
+                    ptail[r] = ptail[f]
+                phead[r] = phead[f]
+                phead[f] = -1
+                ptail[f] = -1
+                emax[r] = max(emax[r], emax[f] + max(da, db))
+        # Apply: faces on the edge die, b's faces take a, b's corners join a's list.
+        for i in range(nfa):
+            f = ra[i]
+            if F[f, 0] == b or F[f, 1] == b or F[f, 2] == b:
+                fdead[f] = True
+                live -= 1
+        c = vhead[b]
+        tail = -1
+        while c >= 0:
+            F[c // 3, c % 3] = a
+            tail = c
+            c = cnext[c]
+        if tail >= 0:
+            cnext[tail] = vhead[a]
+            vhead[a] = vhead[b]
+        vhead[b] = -1
+        vdead[b] = True
+        V[a, 0], V[a, 1], V[a, 2] = p
+        for k10 in range(10):
+            Q[a, k10] += Q[b, k10]
+        W[a] = max(W[a], W[b])
+        bnd[a] = bnd[a] or bnd[b]
+        stamp[a] += 1
+        H, size = _push_ring(a, V, Q, bnd, W, F, vhead, cnext, fdead, stamp, H, size, kbuf, kbits, ra, na, sa)
+        # Edges refused earlier near here may be allowed now that their neighbourhood changed.
+        nfa = _ring(a, vhead, cnext, fdead, ra)
+        ka = _neighbours(a, ra, min(nfa, _RING), F, nbv, sb)
+        for i in range(max(ka, 0)):
+            w = nbv[i]
+            if dirty[w]:
+                stats[4] += 1
+                dirty[w] = False
+                H, size = _push_ring(w, V, Q, bnd, W, F, vhead, cnext, fdead, stamp, H, size, kbuf, kbits, rb, na,
+                                     sa)
+    if live <= target_faces:
+        stop = 0
+    elif stop == 2 and bound_rejections > 0:
+        stop = 1
+    return fdead, vdead, live, stop, phead, ptail, pnext, emax, bound_rejections, bnd
+
+
+@_kernel
+def _flip_kernel(V, F, fdead, P, phead, ptail, pnext, emax, bound2, cos_limit, cos_dihedral, passes, gain):
+    """Flip interior edges where that raises the smaller minimum angle of the two faces by more than gain, keeping
+    normals within the limit and, when bound2 >= 0, every tracked point within the bound. Returns flips done."""
+    m = F.shape[0]
+    npts = P.shape[0]
+    track = npts > 0 and bound2 >= 0.0
+    scratch = np.empty(max(npts, 1), np.int64)
+    best = np.empty(max(npts, 1), np.int64)
+    bestd = np.empty(max(npts, 1))
+    # Face across each side: rebuilt per pass from a hash of directed edges sorted by their first vertex.
+    flips = 0
+    old = np.empty(2, np.int64)
+    newf = np.empty(2, np.int64)
+    nv = np.empty((2, 3), np.int64)
+    for _ in range(passes):
+        keys = np.empty(3 * m, np.int64)
+        n = V.shape[0]
+        for f in range(m):
+            for k in range(3):
+                if fdead[f]:
+                    keys[3 * f + k] = -1
+                else:
+                    keys[3 * f + k] = F[f, k] * n + F[f, (k + 1) % 3]
+        order = np.argsort(keys)
+        sorted_keys = keys[order]
+        done = 0
+        for f in range(m):
+            if fdead[f]:
+                continue
+            for k in range(3):
+                a = F[f, k]
+                b = F[f, (k + 1) % 3]
+                c = F[f, (k + 2) % 3]
+                if a > b:
+                    continue
+                want = b * n + a
+                pos = np.searchsorted(sorted_keys, want)
+                if pos >= 3 * m or sorted_keys[pos] != want:
+                    continue
+                g = order[pos] // 3
+                kg = order[pos] % 3
+                if F[g, kg] != b or F[g, (kg + 1) % 3] != a:
+                    continue                       # stale entry: g was flipped in this pass
+                d = F[g, (kg + 2) % 3]
+                if c == d:
+                    continue
+                # The new edge c-d must not exist already.
+                exists = np.searchsorted(sorted_keys, c * n + d)
+                if exists < 3 * m and sorted_keys[exists] == c * n + d:
+                    continue
+                exists = np.searchsorted(sorted_keys, d * n + c)
+                if exists < 3 * m and sorted_keys[exists] == d * n + c:
+                    continue
+                pa, pb, pc, pd = _pt(V, a), _pt(V, b), _pt(V, c), _pt(V, d)
+                before = min(_min_angle(pa, pb, pc), _min_angle(pb, pa, pd))
+                after = min(_min_angle(pa, pd, pc), _min_angle(pd, pb, pc))
+                if after <= before + gain:
+                    continue
+                n1 = _outer(_minus(pb, pa), _minus(pc, pa))
+                n2 = _outer(_minus(pa, pb), _minus(pd, pb))
+                m1 = _outer(_minus(pd, pa), _minus(pc, pa))
+                m2 = _outer(_minus(pb, pd), _minus(pc, pd))
+                l1 = math.sqrt(_inner(n1, n1))
+                l2 = math.sqrt(_inner(n2, n2))
+                k1 = math.sqrt(_inner(m1, m1))
+                k2 = math.sqrt(_inner(m2, m2))
+                if l1 <= 0.0 or l2 <= 0.0 or k1 <= 0.0 or k2 <= 0.0:
+                    continue
+                if _inner(n1, n2) < cos_dihedral * l1 * l2:
+                    continue
+                if (_inner(n1, m1) < cos_limit * l1 * k1 or _inner(n1, m2) < cos_limit * l1 * k2
+                        or _inner(n2, m1) < cos_limit * l2 * k1 or _inner(n2, m2) < cos_limit * l2 * k2):
+                    continue
+                if _inner(m1, m2) <= 0.0:
+                    continue
+                old[0] = f
+                old[1] = g
+                newf[0] = f
+                newf[1] = g
+                nv[0, 0], nv[0, 1], nv[0, 2] = a, d, c
+                nv[1, 0], nv[1, 1], nv[1, 2] = d, b, c
+                npt = 0
+                if track:
+                    npt = _points_fit(old, 2, 2, nv, V, pa, -1, P, phead, pnext, bound2, scratch, best, bestd)
+                    if npt < 0:
+                        continue
+                    _reassign(old, 2, newf, npt, scratch, best, bestd, phead, ptail, pnext, emax)
+                F[f, 0], F[f, 1], F[f, 2] = a, d, c
+                F[g, 0], F[g, 1], F[g, 2] = d, b, c
+                done += 1
+                break
+        flips += done
+        if done == 0:
+            break
+    return flips
+
+
+# --------------------------------------------------------------------------------------------------------------------
+# Public API.
+
+def feature_weights(vertices: np.ndarray, points: np.ndarray, radius_m: float, gain: float) -> np.ndarray:
+    """A per-vertex weight field that keeps more resolution near feature points (eyes, mouth) when passed to
+    decimate(weights=...): it multiplies the collapse cost.
+
+    vertices: (n, 3) float64 metres. points: (k, 3) float64 metres. radius_m: metres, where the weight has fallen
+    back to 1. gain: the weight at a point (>= 1). Returns (n,) float64: 1 + (gain - 1) (1 - (d / radius)^2)^2 for
+    the distance d to the nearest point within radius, 1 beyond (smooth, with zero slope at both ends).
+    """
+    v = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if not (radius_m > 0 and np.isfinite(radius_m)):
+        raise MimeticError(f"feature weights: the radius must be a positive length in metres, got {radius_m}")
+    if not (gain >= 1 and np.isfinite(gain)):
+        raise MimeticError(f"feature weights: the gain must be at least 1, got {gain}")
+    if not np.isfinite(pts).all():
+        raise MimeticError("feature weights: a feature point is not finite")
+    w = np.ones(len(v))
+    for p in pts:
+        s = np.clip(1.0 - np.sum((v - p) ** 2, axis=1) / (radius_m * radius_m), 0.0, 1.0)
+        w = np.maximum(w, 1.0 + (gain - 1.0) * s * s)
+    return w
+
+
+def _checked_input(vertices, faces, weights):
+    v = np.ascontiguousarray(vertices, dtype=np.float64)
+    f = np.asarray(faces)
+    if v.ndim != 2 or v.shape[1] != 3:
+        raise MimeticError(f"decimate: vertices must be (n, 3), got {v.shape}")
+    if f.ndim != 2 or f.shape[1] != 3 or (f.size and not np.issubdtype(f.dtype, np.integer)):
+        raise MimeticError(f"decimate: faces must be (m, 3) integer vertex indices, got {f.shape} {f.dtype}")
+    f = np.ascontiguousarray(f, dtype=np.int64)
+    if len(f) == 0:
+        raise MimeticError("decimate: the mesh has no faces")
+    if f.min() < 0 or f.max() >= len(v):
+        raise MimeticError("decimate: a face refers to a vertex that does not exist")
+    if not np.isfinite(v[np.unique(f)]).all():
+        raise MimeticError(f"decimate: {int((~np.isfinite(v)).any(axis=1).sum())} vertices are not finite (NaN "
+                           f"or infinite coordinates)")
+    problems = [p for p in manifold_problems(f, len(v)) if "belong to no face" not in p]
+    if problems:
+        raise MimeticError(f"decimate: the mesh is not a manifold ({'; '.join(problems)}); clean it up first "
+                           f"(merge vertices, remove degenerate faces, repair non-manifold edges)")
+    if weights is None:
+        w = np.ones(len(v))
+    else:
+        w = np.ascontiguousarray(weights, dtype=np.float64).reshape(-1)
+        if len(w) != len(v):
+            raise MimeticError(f"decimate: weights must give one value per vertex ({len(v)}), got {len(w)}")
+        if not (np.isfinite(w).all() and (w > 0).all()):
+            raise MimeticError("decimate: weights must be positive finite numbers")
+    return v, f, w
+
+
+def _run(v, f, w, target, bound_m, max_edge_m, min_angle_deg, max_normal_deg, points, point_faces):
+    """One decimation pass; returns (vertices, faces, stopped_by, flips, bound rejections)."""
+    V = v.copy()
+    F = f.copy()
+    W = w.copy()
+    bound2 = -1.0 if bound_m is None else bound_m * bound_m
+    max_edge2 = -1.0 if max_edge_m is None else max_edge_m * max_edge_m
+    min_angle = -1.0 if min_angle_deg is None else math.radians(min_angle_deg)
+    cos_limit = -2.0 if max_normal_deg is None else math.cos(math.radians(max_normal_deg))
+    fdead, vdead, _, stop, phead, ptail, pnext, emax, rejected, _ = _collapse_kernel(
+        V, F, W, int(target), bound2, max_edge2, min_angle, cos_limit, points, point_faces, _BOUNDARY_WEIGHT)
+    cos_dihedral = math.cos(math.radians(_FLIP_DIHEDRAL_DEG if max_normal_deg is None
+                                         else min(_FLIP_DIHEDRAL_DEG, max_normal_deg)))
+    flips = _flip_kernel(V, F, fdead, points, phead, ptail, pnext, emax, bound2, cos_limit, cos_dihedral,
+                         _FLIP_PASSES, _FLIP_GAIN)
+    faces = F[~fdead]
+    used = np.zeros(len(V), bool)
+    used[faces.ravel()] = True
+    remap = np.cumsum(used) - 1
+    return V[used], remap[faces].astype(np.int32), _STOPPED[stop], int(flips), int(rejected)
+
+
+def decimate(vertices: np.ndarray, faces: np.ndarray, *, triangles: int | None = None,
+             max_error_mm: float | None = None, max_edge_mm: float | None = None,
+             min_angle_deg: float | None = 20.0, max_normal_change_deg: float | None = 60.0,
+             weights: np.ndarray | None = None, symmetry_plane_x: float | None = None,
+             verify: bool = True) -> Decimation:
+    """Decimate a triangle mesh by quadric edge collapse (module docstring), to a triangle count, a distance bound,
+    or whichever comes first.
+
+    vertices: (n, 3) float64 metres. faces: (m, 3) int, counter-clockwise; a manifold (boundaries allowed).
+    triangles: stop at this many triangles. max_error_mm: the largest distance, millimetres, from any point of the
+    original surface to the result (a guarantee, verified on dense samples when verify). max_edge_mm: no new edge
+    longer. min_angle_deg: no new triangle sharper, unless the one it replaces was sharper (None: no floor).
+    max_normal_change_deg: no face turns more in one collapse (None: only flips refused). weights: (n,) float64 >= 1
+    per vertex, multiplying the collapse cost (feature_weights). symmetry_plane_x: not supported yet (MimeticError).
+    verify: measure the result on dense area-uniform samples of the original (core.geometry.surface_error).
+    Returns Decimation(vertices (k, 3) float64 metres, faces (t, 3) int32, report dict: triangles, vertices,
+    input_triangles, max/rms/mean_error_mm (of the verification, or of the tracked points without it), stopped_by,
+    seconds, verify_seconds, retries, and core.geometry.mesh_quality.quality_report's fields).
+    """
+    if triangles is None and max_error_mm is None:
+        raise MimeticError("decimate: give a target triangle count, a max error in mm, or both")
+    if triangles is not None and not (int(triangles) == triangles and triangles >= 1):
+        raise MimeticError(f"decimate: the triangle count must be a positive whole number, got {triangles}")
+    for name, value in (("max_error_mm", max_error_mm), ("max_edge_mm", max_edge_mm)):
+        if value is not None and not (np.isfinite(value) and value > 0):
+            raise MimeticError(f"decimate: {name} must be a positive number of millimetres, got {value}")
+    if min_angle_deg is not None and not (0 <= min_angle_deg < 60):
+        raise MimeticError(f"decimate: min_angle_deg must be in [0, 60), got {min_angle_deg}")
+    if max_normal_change_deg is not None and not (0 < max_normal_change_deg <= 180):
+        raise MimeticError(f"decimate: max_normal_change_deg must be in (0, 180], got {max_normal_change_deg}")
+    if symmetry_plane_x is not None:
+        raise MimeticError("decimate: symmetric decimation (symmetry_plane_x) is not supported yet")
+    v, f, w = _checked_input(vertices, faces, weights)
+    _kernel.compile()
+    start = time.perf_counter()
+    target = 0 if triangles is None else int(triangles)
+    bound_m = None if max_error_mm is None else max_error_mm * 1e-3 * _BOUND_MARGIN
+    max_edge_m = None if max_edge_mm is None else max_edge_mm * 1e-3
+    if bound_m is not None:
+        points, point_faces = sample_surface(v, f, per_mm2=_TRACK_PER_MM2, seed=1)
+    else:
+        points, point_faces = np.zeros((0, 3)), np.zeros(0, np.int64)
+    retries = 0
+    seconds = verify_seconds = 0.0
+    dense = None
+    while True:
+        t0 = time.perf_counter()
+        out_v, out_f, stopped_by, flips, rejected = _run(v, f, w, target, bound_m, max_edge_m, min_angle_deg,
+                                                         max_normal_change_deg, points, point_faces)
+        seconds += time.perf_counter() - t0
+        err = None
+        if verify:
+            t0 = time.perf_counter()
+            if dense is None:
+                dense = sample_surface(v, f)
+            err = distance_to_surface(dense[0], out_v, out_f)
+            verify_seconds += time.perf_counter() - t0
+        if err is None or max_error_mm is None or err.max_mm <= max_error_mm or retries >= _MAX_RETRIES:
+            break
+        # Dense points between the tracked ones ended up beyond the bound: track them too (and every dense point
+        # near the bound), and run again; later retries also tighten the internal bound.
+        retries += 1
+        assert bound_m is not None and dense is not None
+        near = err.distances > 0.9 * bound_m
+        points = np.concatenate([points, dense[0][near]])
+        point_faces = np.concatenate([point_faces, dense[1][near]])
+        if retries > 1:
+            bound_m *= 0.97 * max_error_mm / err.max_mm
+    report: dict[str, Any] = {"input_triangles": int(len(f)), "input_vertices": int(len(np.unique(f)))}
+    report.update(quality_report(out_v, out_f))
+    report.update(stopped_by=stopped_by, seconds=seconds, verify_seconds=verify_seconds, retries=retries,
+                  flips=flips, bound_rejections=rejected, verified=err is not None,
+                  internal_bound_mm=None if bound_m is None else bound_m * 1e3)
+    if err is not None:
+        report.update(err.as_dict())
+    else:
+        report.update(max_error_mm=float("nan"), mean_error_mm=float("nan"), rms_error_mm=float("nan"))
+    if err is not None and max_error_mm is not None and err.max_mm > max_error_mm:
+        raise MimeticError(f"decimate: could not keep the error within {max_error_mm} mm (verified "
+                           f"{err.max_mm:.3f} mm after {retries} tighter reruns)")
+    if retries:
+        report["note"] = (f"the first run's verified error exceeded {max_error_mm} mm between the tracked points; "
+                          f"rerun {retries} time(s) tracking the dense points that were too far"
+                          + (f" and with a tighter internal bound ({report['internal_bound_mm']:.3f} mm)"
+                             if retries > 1 else ""))
+    return Decimation(out_v, out_f, report)
+
