@@ -31,6 +31,7 @@ class Applier:
 
     def __init__(self, skin, rest, head):
         from ..core.speech.performance import head_pivot
+        from .cage import PreviewWriters
         from .scene import head_objects
 
         self.skin = skin
@@ -50,6 +51,8 @@ class Applier:
         else:
             self.mesh.attributes["position"].data.foreach_get("vector", self.saved)
             self.muted = []
+        # Render meshes bound to the skin (addon.cage) follow it, written here on the main thread.
+        self.render = PreviewWriters(skin)
         self.jaw = head_objects(skin).get("MANDIBLE")
         self.saved_jaw = (tuple(self.jaw.rotation_euler), tuple(self.jaw.location), self.jaw.rotation_mode) \
             if self.jaw is not None else None
@@ -69,6 +72,7 @@ class Applier:
         else:
             self.mesh.attributes["position"].data.foreach_set("vector", flat)
         self.mesh.update()
+        self.render.write(self.buffer)
         if self.jaw is not None:
             self.jaw.rotation_euler[0] = float(params[0])
         if params[2] or params[3] or params[4] or self.head_motion:
@@ -93,6 +97,7 @@ class Applier:
         else:
             self.mesh.attributes["position"].data.foreach_set("vector", self.saved)
         self.mesh.update()
+        self.render.restore()
         if self.jaw is not None:
             rot, loc, mode = self.saved_jaw
             self.jaw.rotation_mode = mode

@@ -4,7 +4,8 @@ positions, and the jaw into the mandible's transform, which carries the lower te
 
 The scan is never lost: the first pose copies the rest positions into the skin's REST_ATTRIBUTE, every pose is solved
 from them, and Reset Pose (or a pose with everything at zero) writes them back bit for bit and drops the attribute.
-Only vertex positions change; topology, UVs, groups and every other attribute are untouched.
+Only vertex positions change; topology, UVs, groups and every other attribute are untouched. Render meshes bound
+to the skin (addon.cage) are posed and reset with it.
 
 The engine (the fitted drive, the skin network, the factorisations behind the static solve) is built once per head
 and kept while the head's rest skin, skull and muscles are unchanged (a signature of them is compared on every pose),
@@ -17,6 +18,7 @@ import time
 import numpy as np
 
 from ..core.errors import MimeticError
+from . import cage
 from .names import REST_ATTRIBUTE
 from .scene import head_objects, read_head, rest_skin_positions
 from .suspend import batch
@@ -119,6 +121,7 @@ def reset_pose(skin):
         mesh.attributes["position"].data.foreach_set("vector", co)
         mesh.attributes.remove(mesh.attributes[REST_ATTRIBUTE])
         mesh.update()
+    cage.restore_render_meshes(skin)
     _set_jaw(skin, 0.0, 0.0)
     if muscle_objects(skin):
         set_pose(skin, {})
@@ -228,6 +231,7 @@ def apply_pose(skin, params=None, jaw_rotation=None, jaw_translation=None):
     t = time.perf_counter()
     _keep_rest(skin)
     _write_positions(skin.data, x)
+    cage.update_render_meshes(skin, x)
     _set_jaw(skin, rot, trans)
     mandible = mandible_transform(head, rot, trans)
     update_ellipsoids(skin, mset, pose_muscles(mset, params, mandible=mandible))

@@ -1,0 +1,297 @@
+"""Render meshes: a dense mesh (the full scan, or any denser mesh) that the artist sees, driven by the head's skin as
+its simulation cage (core.geometry.cage; issue 11 step 5). The skin is simulated; every place that writes the skin's
+positions — a pose (addon.pose), the Live Preview (addon.live), a speech bake (addon.speech) — also writes the render
+meshes bound to it. A head without render meshes is untouched by all of this.
+
+What an operator calls (the module keeps no state; everything is on the objects, so it survives save and load):
+
+    bind_render_mesh(skin, dense)      "Bind Render Mesh": dense (a mesh object, active) bound to the head's skin;
+                                       parented to it (world transform kept), the cage shown as wire and not rendered.
+                                       Returns a report (vertices, cage triangles, rest_max_mm, offsets, seconds).
+    unbind_render_mesh(dense)          "Unbind": the binding removed, the dense mesh back at its rest positions.
+    render_meshes(skin)                the dense objects bound to the head (for the panel's list).
+
+Storage on the dense object: its mesh holds the binding as point attributes (FACE_ATTRIBUTE INT cage triangle,
+BARY_ATTRIBUTE FLOAT_VECTOR barycentric weights, OFFSET_ATTRIBUTE FLOAT offset in metres); the object holds the
+skin in the ID property CAGE_PROPERTY and the number of cage triangles it was bound to (CAGE_FACES_PROPERTY, to
+tell a binding made stale by a re-meshed skin). The binding is made in the dense object's own frame: the cage's
+positions are carried into it by the transform between the two objects, which is fixed once the dense mesh is
+parented to the skin. While posed, the dense mesh's rest positions are kept in names.REST_ATTRIBUTE, as the skin's.
+"""
+
+import time
+
+import numpy as np
+
+import bpy
+
+from ..core.errors import MimeticError
+from ..core.geometry.cage import CageBinding, bind_to_cage, deform, rest_error
+from .names import REST_ATTRIBUTE
+
+CAGE_PROPERTY = "mimetic_cage"
+CAGE_FACES_PROPERTY = "mimetic_cage_faces"
+FACE_ATTRIBUTE = "mimetic_cage_face"
+BARY_ATTRIBUTE = "mimetic_cage_bary"
+OFFSET_ATTRIBUTE = "mimetic_cage_offset"
+
+
+# --- finding ------------------------------------------------------------------------------------------------------
+
+def render_meshes(skin):
+    """The mesh objects bound to `skin` as their cage (children of it, or anywhere in the file), by name."""
+    return sorted((o for o in bpy.data.objects if o.type == 'MESH' and o.get(CAGE_PROPERTY) == skin),
+                  key=lambda o: o.name)
+
+
+def _cage_faces(skin):
+    me = skin.data
+    corners = np.empty(len(me.loops), np.int32)
+    me.loops.foreach_get("vertex_index", corners)
+    return corners.reshape(-1, 3)
+
+
+def _to_dense(skin, dense):
+    """(4, 4) float64: skin-local coordinates to the dense object's local coordinates, as the objects stand."""
+    S = np.array(skin.matrix_world, float)
+    D = np.array(dense.matrix_world, float)
+    return np.linalg.solve(D, S)
+
+
+def _points(mesh):
+    co = np.empty(3 * len(mesh.vertices), np.float32)
+    mesh.attributes["position"].data.foreach_get("vector", co)
+    return co.reshape(-1, 3)
+
+
+def dense_rest(dense):
+    """(d, 3) float32 rest positions of a render mesh, its frame: REST_ATTRIBUTE while posed, else its positions."""
+    attr = dense.data.attributes.get(REST_ATTRIBUTE)
+    if attr is not None and attr.domain == 'POINT' and attr.data_type == 'FLOAT_VECTOR':
+        co = np.empty(3 * len(attr.data), np.float32)
+        attr.data.foreach_get("vector", co)
+        return co.reshape(-1, 3)
+    key = dense.data.shape_keys
+    if key is not None:
+        co = np.empty(3 * len(dense.data.vertices), np.float32)
+        key.reference_key.points.foreach_get("co", co)
+        return co.reshape(-1, 3)
+    return _points(dense.data)
+
+
+# --- binding ------------------------------------------------------------------------------------------------------
+
+def bind_render_mesh(skin, dense, hide_cage=True):
+    """Bind the mesh object `dense` to the head whose skin is `skin` (see the module doc). Re-binding replaces the
+    old binding. The skin must be at rest (no pose, no Live Preview): the binding is made on the rest positions.
+    Returns a report: vertices, cage_triangles, rest_max_mm (the binding's own error), offset_max_mm, seconds.
+    Raises MimeticError naming the objects when either is not a mesh, the dense mesh is the skin itself or part of
+    the head, or the skin is posed."""
+    from .scene import head_objects, head_root, rest_skin_positions
+
+    t0 = time.perf_counter()
+    if skin is None or head_root(skin) is not skin:
+        raise MimeticError(f"object '{getattr(skin, 'name', None)}' is not the skin of a Mimetic head")
+    if dense is None or dense.type != 'MESH':
+        raise MimeticError(f"object '{getattr(dense, 'name', None)}' is not a mesh: only a mesh can be a render mesh")
+    if dense == skin or dense in head_objects(skin).values() or dense.mimetic.role != "NONE":
+        raise MimeticError(f"object '{dense.name}' is part of a Mimetic head; a render mesh is a separate mesh")
+    if skin.data.attributes.get(REST_ATTRIBUTE) is not None:
+        raise MimeticError(f"head '{skin.name}' is posed: reset its pose before binding '{dense.name}' to it")
+    if len(dense.data.vertices) == 0:
+        raise MimeticError(f"object '{dense.name}' has no vertices to bind")
+    if dense.get(CAGE_PROPERTY) is not None:
+        unbind_render_mesh(dense)
+    faces = _cage_faces(skin)
+    cage = rest_skin_positions(skin)
+    # Parent first (world transform kept): from then on the dense frame is fixed relative to the skin's.
+    if dense.parent != skin:
+        world = dense.matrix_world.copy()
+        dense.parent = skin
+        dense.matrix_parent_inverse = skin.matrix_world.inverted()
+        dense.matrix_world = world
+        bpy.context.view_layer.update()
+    T = _to_dense(skin, dense)
+    cage_d = cage @ T[:3, :3].T + T[:3, 3]
+    rest = dense_rest(dense).astype(np.float64)
+    b = bind_to_cage(rest, cage_d, faces)
+    err = rest_error(b, cage_d, faces, rest)
+    _store(dense, b)
+    dense[CAGE_PROPERTY] = skin
+    dense[CAGE_FACES_PROPERTY] = len(faces)
+    if hide_cage:
+        skin.display_type = 'WIRE'
+        skin.hide_render = True
+    return {"vertices": len(rest), "cage_triangles": len(faces), "rest_max_mm": float(1e3 * err.max()),
+            "offset_max_mm": float(1e3 * np.abs(b.offset).max()), "seconds": time.perf_counter() - t0}
+
+
+def unbind_render_mesh(dense):
+    """Remove the binding from `dense`, putting its rest positions back first; the cage is shown again when no other
+    render mesh is bound to it. A mesh that is not bound is left as it is."""
+    skin = dense.get(CAGE_PROPERTY)
+    restore_render_mesh(dense)
+    me = dense.data
+    for name in (FACE_ATTRIBUTE, BARY_ATTRIBUTE, OFFSET_ATTRIBUTE):
+        attr = me.attributes.get(name)
+        if attr is not None:
+            me.attributes.remove(attr)
+    for key in (CAGE_PROPERTY, CAGE_FACES_PROPERTY):
+        if key in dense:
+            del dense[key]
+    if skin is not None and not render_meshes(skin):
+        skin.display_type = 'TEXTURED'
+        skin.hide_render = False
+
+
+def _store(dense, b):
+    me = dense.data
+    for name, kind, data, values in ((FACE_ATTRIBUTE, 'INT', "value", b.face.astype(np.int32)),
+                                     (BARY_ATTRIBUTE, 'FLOAT_VECTOR', "vector", b.barycentric.astype(np.float32)),
+                                     (OFFSET_ATTRIBUTE, 'FLOAT', "value", b.offset.astype(np.float32))):
+        old = me.attributes.get(name)
+        if old is not None:
+            me.attributes.remove(old)
+        me.attributes.new(name, kind, 'POINT').data.foreach_set(data, values.ravel())
+
+
+def read_binding(dense, skin=None):
+    """The CageBinding stored on `dense` (float64 from its float32 attributes). Raises MimeticError naming the
+    object when it is not bound, its attributes are missing or the wrong size, or its skin's topology changed."""
+    me = dense.data
+    n = len(me.vertices)
+    arrays = []
+    for name, kind, data, width, dtype in ((FACE_ATTRIBUTE, 'INT', "value", 1, np.int32),
+                                           (BARY_ATTRIBUTE, 'FLOAT_VECTOR', "vector", 3, np.float32),
+                                           (OFFSET_ATTRIBUTE, 'FLOAT', "value", 1, np.float32)):
+        attr = me.attributes.get(name)
+        if attr is None or attr.domain != 'POINT' or attr.data_type != kind or len(attr.data) != n:
+            raise MimeticError(f"render mesh '{dense.name}': its binding ({name}) is missing or no longer fits the "
+                               f"mesh; bind it to the head again")
+        a = np.empty(n * width, dtype)
+        attr.data.foreach_get(data, a)
+        arrays.append(a if width == 1 else a.reshape(n, width))
+    skin = skin if skin is not None else dense.get(CAGE_PROPERTY)
+    m = len(skin.data.polygons) if skin is not None else 0
+    if skin is None or dense.get(CAGE_FACES_PROPERTY) != m or (n and int(arrays[0].max()) >= m):
+        raise MimeticError(f"render mesh '{dense.name}': its head's skin changed since it was bound (it had "
+                           f"{dense.get(CAGE_FACES_PROPERTY)} triangles, now {m}); bind it again")
+    return CageBinding(arrays[0], arrays[1].astype(np.float64), arrays[2].astype(np.float64))
+
+
+# --- writing ------------------------------------------------------------------------------------------------------
+
+class RenderMeshWriter:
+    """One render mesh written from cage positions: the binding read once, the skin-to-dense transform, a float32
+    buffer for the positions. `positions(cage)` computes, `write(cage)` also writes them through the position
+    attribute (or the reference key, with shape keys muted as the preview's skin). The preview builds one per
+    render mesh at its start and calls write() on the main thread each frame."""
+
+    def __init__(self, skin, dense):
+        self.skin = skin
+        self.dense = dense
+        self.binding = read_binding(dense, skin)
+        self.faces = _cage_faces(skin)
+        T = _to_dense(skin, dense)
+        self.linear = np.ascontiguousarray(T[:3, :3], np.float32)
+        self.shift = np.ascontiguousarray(T[:3, 3], np.float32)
+        self.identity = bool(np.allclose(T, np.eye(4), atol=1e-7))
+        self.cage = np.empty((len(skin.data.vertices), 3), np.float32)
+        self.buffer = np.empty((len(dense.data.vertices), 3), np.float32)
+        key = dense.data.shape_keys
+        self.key_block = key.reference_key if key is not None else None
+
+    def positions(self, cage):
+        """(d, 3) float32 dense positions, its frame, for cage positions (n, 3) in the skin's frame (metres)."""
+        if self.identity:
+            np.copyto(self.cage, cage)
+        else:
+            np.matmul(np.asarray(cage, np.float32), self.linear.T, out=self.cage)
+            self.cage += self.shift
+        return deform(self.binding, self.cage, self.faces, out=self.buffer)
+
+    def write(self, cage):
+        flat = self.positions(cage).ravel()
+        me = self.dense.data
+        if self.key_block is not None:
+            self.key_block.points.foreach_set("co", flat)
+        else:
+            me.attributes["position"].data.foreach_set("vector", flat)
+        me.update()
+
+
+def update_render_meshes(skin, cage_positions):
+    """Write every render mesh of `skin` from the skin's posed positions (n, 3) metres, skin frame (addon.pose after
+    a solve). The first write keeps each dense mesh's rest in REST_ATTRIBUTE; with shape keys the reference key is
+    written too (Blender shows keys). Raises MimeticError naming a render mesh whose binding is stale."""
+    for dense in render_meshes(skin):
+        writer = RenderMeshWriter(skin, dense)
+        me = dense.data
+        if me.attributes.get(REST_ATTRIBUTE) is None:
+            rest = dense_rest(dense)
+            me.attributes.new(REST_ATTRIBUTE, 'FLOAT_VECTOR', 'POINT').data.foreach_set("vector", rest.ravel())
+        flat = writer.positions(cage_positions).ravel()
+        me.attributes["position"].data.foreach_set("vector", flat)
+        if writer.key_block is not None:
+            writer.key_block.points.foreach_set("co", flat)
+        me.update()
+
+
+def restore_render_mesh(dense):
+    """Put a render mesh's rest positions back bit for bit (and into its reference key) and drop REST_ATTRIBUTE."""
+    me = dense.data
+    attr = me.attributes.get(REST_ATTRIBUTE)
+    if attr is None:
+        return
+    co = np.empty(3 * len(attr.data), np.float32)
+    attr.data.foreach_get("vector", co)
+    me.attributes["position"].data.foreach_set("vector", co)
+    if me.shape_keys is not None:
+        me.shape_keys.reference_key.points.foreach_set("co", co)
+    me.attributes.remove(me.attributes[REST_ATTRIBUTE])
+    me.update()
+
+
+def restore_render_meshes(skin):
+    """restore_render_mesh for every render mesh of `skin` (addon.pose's reset)."""
+    for dense in render_meshes(skin):
+        restore_render_mesh(dense)
+
+
+class PreviewWriters:
+    """The Live Preview's render meshes: a RenderMeshWriter each, their shown positions saved at the start and put
+    back bit for bit by restore(); other shape keys muted while it runs, as the preview does on the skin."""
+
+    def __init__(self, skin):
+        self.writers = [RenderMeshWriter(skin, d) for d in render_meshes(skin)]
+        self.saved = []
+        for w in self.writers:
+            me = w.dense.data
+            co = np.empty(3 * len(me.vertices), np.float32)
+            muted = []
+            if w.key_block is not None:
+                w.key_block.points.foreach_get("co", co)
+                for kb in me.shape_keys.key_blocks:
+                    if kb != w.key_block:
+                        muted.append((kb.name, kb.mute))
+                        kb.mute = True
+            else:
+                me.attributes["position"].data.foreach_get("vector", co)
+            self.saved.append((co, muted))
+
+    def write(self, cage):
+        for w in self.writers:
+            w.write(cage)
+
+    def restore(self):
+        for w, (co, muted) in zip(self.writers, self.saved):
+            me = w.dense.data
+            if w.key_block is not None:
+                w.key_block.points.foreach_set("co", co)
+                for name, mute in muted:
+                    kb = me.shape_keys.key_blocks.get(name)
+                    if kb is not None:
+                        kb.mute = mute
+            else:
+                me.attributes["position"].data.foreach_set("vector", co)
+            me.update()
