@@ -6,6 +6,8 @@ Modes (core.bake): `exact` — one shape key per frame, its value 1 at its frame
 sub-frames blend neighbouring frames); `compressed` — K keys from an SVD and their weights; `muscles` — one key per
 articulator parameter at full value plus one for the blink, weights from the curves.
 
+Render meshes bound to the skin (addon.cage) get the same keys, deformed from the skin's, with curves of their own.
+
 What is kept: the user's shape keys, actions and NLA tracks. The bake lives in its own actions ("Mimetic Speech …"),
 each on an NLA track named TRACK on the shape keys, the mandible and the skin object; its key blocks are named with
 KEY_PREFIX and listed on the skin (BAKE_PROPERTY), so re-baking replaces exactly the previous Mimetic bake.
@@ -26,7 +28,7 @@ import bpy
 
 from ..core.bake import MODES
 from ..core.errors import MimeticError
-from . import compat
+from . import cage, compat
 
 KEY_PREFIX = "Mimetic "
 TEMP_PREFIX = "Mimetic~"
@@ -152,7 +154,7 @@ def _bake_targets(skin):
         targets.append(skin.data.shape_keys)
     if "MANDIBLE" in objs:
         targets.append(objs["MANDIBLE"])
-    return targets
+    return targets + cage.render_shape_keys(skin)
 
 
 def remove_bake(skin, scene=None, record=None):
@@ -166,6 +168,7 @@ def remove_bake(skin, scene=None, record=None):
             kb = key.key_blocks.get(name)
             if kb is not None:
                 skin.shape_key_remove(kb)
+    cage.remove_render_bake(skin, record.get("keys", []))
     for target in _bake_targets(skin):
         ad = target.animation_data
         if ad is None:
@@ -334,6 +337,8 @@ def _write(skin, scene, plan, frames, made):
         keys.append(add_key("viseme " + name, displacement).name)
     _push_to_track(key, action, slot, frames[0], made)
     actions = [action.name]
+    # Render meshes (addon.cage) get the same keys, deformed from the skin's, and curves of their own.
+    actions += cage.bake_render_keys(skin, keys, fcurves, frames[0], made, linear=mode != "exact")
 
     objs = scene_io.head_objects(skin)
     jaw = objs.get("MANDIBLE")
@@ -399,10 +404,13 @@ def _rename(skin, scene, record):
     """Give the new bake its final names (after the old one is gone)."""
     key = skin.data.shape_keys
     final = []
+    renames = {}
     for name in record["keys"]:
         kb = key.key_blocks[name]
         kb.name = KEY_PREFIX + name[len(TEMP_PREFIX):]
         final.append(kb.name)
+        renames[name] = kb.name
+    cage.rename_render_keys(skin, renames)
     # Renaming a key block fixes the F-curve paths that name it.
     record["keys"] = final
     acts = []
@@ -432,6 +440,8 @@ def _undo(skin, scene, made):
                 kb = key.key_blocks.get(rest[0]) if key is not None else None
                 if kb is not None:
                     skin.shape_key_remove(kb)
+            elif kind == "render_key":
+                cage.remove_render_key(*rest)
             elif kind == "action":
                 a = bpy.data.actions.get(rest[0])
                 if a is not None:

@@ -141,3 +141,71 @@ def test_bad_bindings_are_refused_with_the_objects_named(skin, dense):
     assert cage.render_meshes(skin) == [] and skin.display_type == 'TEXTURED'
     with pytest.raises(MimeticError, match="binding"):
         cage.read_binding(dense, skin)
+
+
+def evaluated(obj):
+    me = obj.evaluated_get(bpy.context.evaluated_depsgraph_get()).data
+    co = np.empty(3 * len(me.vertices), np.float32)
+    me.vertices.foreach_get("co", co)
+    return co.reshape(-1, 3).astype(np.float64)
+
+
+def _track(phones="m aa p iy", step=0.12):
+    from mimetic.core.speech.phones import PhoneTrack, Segment
+
+    segs, t = [Segment(0.0, 0.2, "sil", "sil", 1)], 0.2
+    for i, p in enumerate(phones.split()):
+        segs.append(Segment(t, t + step, p, p, i + 2))
+        t += step
+    return PhoneTrack(segs + [Segment(t, t + 0.2, "sil", "sil", len(segs) + 1)], "<test>", "csv", t + 0.2)
+
+
+@pytest.mark.parametrize("mode", ["exact", "compressed"])
+def test_a_speech_bake_gives_the_dense_mesh_its_own_keys_that_follow_the_skin(skin, dense, mode):
+    from mimetic.addon import speech
+
+    rest, skin_rest, faces = points(dense).copy(), points(skin).copy(), cage._cage_faces(skin)
+    dense.shape_key_add(name="Basis", from_mix=False)
+    mine = dense.shape_key_add(name="Wrinkle", from_mix=False)
+    mine.value = 0.0
+    cage.bind_render_mesh(skin, dense)
+    speech.bake_speech(skin, speech.SpeechInput(_track()), mode=mode, keys=6, blink=False, head_motion=False)
+    skin_keys = [k.name for k in skin.data.shape_keys.key_blocks if k.name.startswith(speech.KEY_PREFIX)]
+    dense_keys = [k.name for k in dense.data.shape_keys.key_blocks]
+    assert dense_keys == ["Basis", "Wrinkle"] + skin_keys
+    scene = bpy.context.scene
+    worst, moved = 0.0, 0.0
+    for frame in range(1, 1 + len(skin_keys) if mode == "exact" else 20, 3):
+        scene.frame_set(frame)
+        expect = predicted(skin_rest, faces, rest.astype(float) + DENSE_AT, evaluated(skin))
+        got = evaluated(dense)
+        worst = max(worst, float(np.abs(got - expect).max()))
+        moved = max(moved, float(np.linalg.norm(got - rest, axis=1).max()))
+    # Exact: every frame is one key at full value, the deformed cage itself (float32). Compressed: keys blend
+    # linearly and the deform is linear but for its normals, which the offsets (<= 0.3 mm here) ride on: a
+    # second-order error, far below the compressed mode's own (reported in max_mm, ~1 mm).
+    assert worst < (2e-6 if mode == "exact" else 1e-4) and moved > 5e-4
+    assert speech.remove_bake(skin)
+    assert [k.name for k in dense.data.shape_keys.key_blocks] == ["Basis", "Wrinkle"]
+    assert not [a for a in bpy.data.actions if a.name.startswith(("Mimetic Speech", "Mimetic~"))]
+    assert not [t for t in dense.data.shape_keys.animation_data.nla_tracks if t.name == speech.TRACK]
+
+
+def test_a_failed_bake_leaves_the_dense_mesh_as_it_was(skin, dense, monkeypatch):
+    from mimetic.addon import speech
+
+    cage.bind_render_mesh(skin, dense)
+    plan = speech.plan_bake(skin, speech.SpeechInput(_track("iy uw")), mode="exact", blink=False,
+                            head_motion=False)
+    real, calls = speech._push_to_track, []
+
+    def failing(*args):
+        calls.append(1)
+        if len(calls) == 2:                  # the skin's track exists, the dense mesh's keys and action too
+            raise RuntimeError("disk full")
+        return real(*args)
+
+    monkeypatch.setattr(speech, "_push_to_track", failing)
+    with pytest.raises(RuntimeError):
+        speech.apply_bake(skin, plan)
+    assert dense.data.shape_keys is None and not [a for a in bpy.data.actions if a.name.startswith("Mimetic")]
