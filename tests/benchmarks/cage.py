@@ -13,6 +13,9 @@ posed cage. Reported per cage size and pose:
 - bind_s, deform_ms: binding the dense mesh once, and one deform of it (median);
 plus the rest error of the binding (rest_max_mm, target <= 0.01 mm) and one deform of a 134k-vertex dense mesh on a
 3.5k-triangle cage (deform_134k_ms, the Igea preview's size; target <= 4 ms, the main thread's frame budget).
+In Blender (bpy wheel), the Igea scan (268k triangles) on a 3.5k cage: what the Live Preview's main thread pays per
+frame for it (deform, write through the position attribute, mesh update; target <= 4 ms) and the dense mesh's part of
+an exact bake of a 3 s line (90 shape keys).
 
 Cages come from core.geometry.decimation when it is there, else from Blender's Decimate modifier (collapse) through
 the bpy wheel (make_cage, which the tests share).
@@ -197,6 +200,66 @@ def run(cage_triangles=CAGE_TRIANGLES, poses=POSES, say=print):
     return rows, cage_rows
 
 
+def blender_figures(scan="igea_mm", triangles=3500, keys=90, repeats=REPEATS):
+    """The main thread's cost per preview frame for a dense scan on a cage, in Blender: deform into the float32
+    buffer, write it through the position attribute, update the mesh (addon.cage.RenderMeshWriter.write); and the
+    dense mesh's part of an exact bake of a 3 s line at 30 fps (`keys` shape keys, each deformed and written). Also
+    the binding's time and rest error on that scan."""
+    import bpy
+
+    from mimetic.core.geometry.cage import bind_to_cage, deform, rest_error
+    from mimetic.core.io.scan import load_scan
+
+    skin, _ = load_scan(HEADS / f"{scan}.ply")
+    cv, cf, tool = make_cage(skin.vertices, skin.faces, triangles)
+    t = time.perf_counter()
+    binding = bind_to_cage(skin.vertices, cv, cf)
+    bind_s = time.perf_counter() - t
+    err = rest_error(binding, cv, cf, skin.vertices)
+    me = bpy.data.meshes.new("mimetic_bench_dense")
+    obj = bpy.data.objects.new("mimetic_bench_dense", me)
+    try:
+        me.vertices.add(len(skin.vertices))
+        me.vertices.foreach_set("co", skin.vertices.astype(np.float32).ravel())
+        me.loops.add(3 * len(skin.faces))
+        me.loops.foreach_set("vertex_index", skin.faces.ravel())
+        me.polygons.add(len(skin.faces))
+        me.polygons.foreach_set("loop_start", np.arange(0, 3 * len(skin.faces), 3, dtype=np.int32))
+        me.update(calc_edges=True)
+        bpy.context.scene.collection.objects.link(obj)
+        buffer = np.empty((len(skin.vertices), 3), np.float32)
+        rng = np.random.default_rng(1)
+        cages = [(cv + rng.normal(0, 5e-4, cv.shape)).astype(np.float32) for _ in range(repeats)]
+        position = me.attributes["position"].data
+        deform(binding, cages[0], cf, out=buffer)
+        times = {"deform": [], "write": [], "update": []}
+        for c in cages:
+            t0 = time.perf_counter()
+            deform(binding, c, cf, out=buffer)
+            t1 = time.perf_counter()
+            position.foreach_set("vector", buffer.ravel())
+            t2 = time.perf_counter()
+            me.update()
+            t3 = time.perf_counter()
+            times["deform"].append(t1 - t0)
+            times["write"].append(t2 - t1)
+            times["update"].append(t3 - t2)
+        t = time.perf_counter()
+        obj.shape_key_add(name="Basis", from_mix=False)
+        for k in range(keys):
+            kb = obj.shape_key_add(name=f"frame {k}", from_mix=False)
+            kb.points.foreach_set("co", deform(binding, cages[k % len(cages)], cf, out=buffer).ravel())
+        bake_s = time.perf_counter() - t
+    finally:
+        bpy.data.objects.remove(obj)
+        bpy.data.meshes.remove(me)
+    ms = {k: 1e3 * float(np.median(v)) for k, v in times.items()}
+    return {"scan": scan, "dense_vertices": len(skin.vertices), "dense_triangles": len(skin.faces),
+            "cage_triangles": len(cf), "tool": tool, "bind_s": bind_s, "rest_max_mm": float(1e3 * err.max()),
+            "deform_ms": ms["deform"], "write_ms": ms["write"], "update_ms": ms["update"],
+            "main_ms_per_frame": sum(ms.values()), "bake_keys": keys, "bake_dense_s": bake_s}
+
+
 def plot(path, rows):
     import matplotlib
     matplotlib.use("Agg")
@@ -232,11 +295,24 @@ def main(args):
             ("sim_rms_mm", 9, "{:.3f}"), ("max_motion_mm", 9, "{:.1f}"),
             ("direct_solve_s", 9, "{:.2f}"), ("cage_solve_s", 9, "{:.2f}"), ("deform_ms", 9, "{:.2f}")]
     print("\n" + table(rows, cols, "(b) cage-driven against the dense mesh simulated directly, mm"))
+    if (HEADS / "igea_mm.ply").is_file():
+        print("  Blender: a dense Igea on its cage ...", flush=True)
+        report["blender"] = blender = blender_figures()
+        cols = [("scan", 9, None), ("dense_triangles", 9, "{:d}"), ("cage_triangles", 9, "{:d}"),
+                ("bind_s", 7, "{:.2f}"), ("rest_max_mm", 11, "{:.1e}"), ("deform_ms", 9, "{:.2f}"),
+                ("write_ms", 9, "{:.2f}"), ("update_ms", 9, "{:.2f}"), ("main_ms_per_frame", 9, "{:.2f}"),
+                ("bake_keys", 5, "{:d}"), ("bake_dense_s", 9, "{:.2f}")]
+        print("\n" + table([blender], cols, "(c) in Blender: one preview frame of the dense mesh on the main thread, "
+                                           "and its shape keys of an exact 3 s bake"))
     report["targets"] = {
         "binding reproduces the dense rest within 0.01 mm": all(r["rest_max_mm"] <= 0.01 for r in cage_rows),
         "deform of 134k vertices on a 3.5k cage <= 4 ms": all(r["deform_134k_ms"] <= 4.0 for r in cage_rows
                                                              if r["cage_triangles"] <= 4000),
     }
+    if "blender" in report:
+        report["targets"]["main thread <= 4 ms per frame for the dense Igea (deform, write, update)"] = \
+            report["blender"]["main_ms_per_frame"] <= 4.0
+        report["targets"]["binding reproduces the dense Igea within 0.01 mm"] = report["blender"]["rest_max_mm"] <= 0.01
     finish(report, args, t_start, lambda path: plot(path, rows))
     return 0
 
