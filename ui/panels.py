@@ -54,6 +54,15 @@ class MIMETIC_PT_head(_Sidebar, bpy.types.Panel):
             col.label(text="Missing: " + ", ".join(label[r] for r in missing), icon='ERROR')
         col.label(text=f"Landmarks: {len(p.landmarks)} skin, {len(p.bone_landmarks)} bone")
         layout.label(text=f"Eye colour: {p.eye_colour.capitalize()}")
+        from ..addon.cage import render_meshes
+
+        dense = render_meshes(skin)
+        col = layout.column(align=True)
+        col.label(text=f"Render meshes: {', '.join(o.name for o in dense) or 'none (the skin is shown)'}",
+                  icon='MOD_MESHDEFORM')
+        row = col.row(align=True)
+        row.operator("mimetic.bind_render_mesh")
+        row.operator("mimetic.unbind_render_mesh")
 
 
 def _label(name):
@@ -206,8 +215,7 @@ class MIMETIC_PT_scan(_Sidebar, bpy.types.Panel):
     @classmethod
     def poll(cls, context):
         obj = context.active_object
-        return obj is not None and obj.type == 'MESH' and head_root(obj) is None or (
-            obj is not None and bool(getattr(obj.mimetic, "scan_report", "")))
+        return obj is not None and obj.type == 'MESH' and (head_root(obj) is None or bool(obj.mimetic.scan_report))
 
     def draw(self, context):
         layout = self.layout

@@ -149,3 +149,39 @@ def test_scan_operators_need_a_mesh(addon):
     bpy.ops.object.empty_add()
     assert not bpy.ops.mimetic.decimate_scan.poll()
     assert not bpy.ops.mimetic.make_head_from_scan.poll()
+
+
+def test_bind_and_unbind_render_mesh_operators(addon):
+    bpy = addon
+    from mimetic.addon.cage import CAGE_PROPERTY, render_meshes
+    from mimetic.addon.scene import head_root_of, write_head
+    from tests.blender.conftest import make_head
+
+    skin = head_root_of(write_head(make_head()))
+    v, f = icosphere(4, radius=1.0)
+    sv = np.array([tuple(x.co) for x in skin.data.vertices])
+    centre, radii = sv.mean(axis=0), 0.5 * np.ptp(sv, axis=0)
+    me = bpy.data.meshes.new("sculpt")
+    me.from_pydata((v * radii * 1.001 + centre).tolist(), [], f.tolist())
+    dense = bpy.data.objects.new("sculpt", me)
+    bpy.context.scene.collection.objects.link(dense)
+    before = np.array([tuple(x.co) for x in me.vertices])
+    for o in bpy.context.view_layer.objects:
+        o.select_set(False)
+    skin.select_set(True)
+    dense.select_set(True)
+    bpy.context.view_layer.objects.active = dense
+    assert bpy.ops.mimetic.bind_render_mesh() == {'FINISHED'}
+    assert dense.get(CAGE_PROPERTY) == skin and render_meshes(skin) == [dense]
+    assert bpy.ops.mimetic.unbind_render_mesh() == {'FINISHED'}
+    assert dense.get(CAGE_PROPERTY) is None and not render_meshes(skin)
+    after = np.array([tuple(x.co) for x in me.vertices])
+    assert np.allclose(before, after, atol=1e-7)
+    # Only the active mesh selected: no head to bind to, a clear error.
+    skin.select_set(False)
+    dense.select_set(True)
+    other = bpy.data.objects.new("other", bpy.data.meshes.new("other"))
+    bpy.context.scene.collection.objects.link(other)
+    other.select_set(True)
+    with pytest.raises(RuntimeError, match="select exactly one Mimetic head"):
+        bpy.ops.mimetic.bind_render_mesh()
