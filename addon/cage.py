@@ -308,49 +308,41 @@ class PreviewWriters:
 LINEARISE_M = 1e-4
 
 
-def bake_render_keys(skin, key_names, fcurves, start_frame, made, linear=False):
-    """Give every render mesh of `skin` the speech bake the skin just got (addon.speech's write, under its temporary
-    names): a shape key per skin key, of the same name, and an action of its own with the skin keys' curves copied,
-    on an NLA track of the dense mesh's keys. The dense mesh's own shape keys are kept; a Basis is added when it has
-    none. A key is dense_rest + deform(skin key) − deform(skin reference), so zero weights are the dense rest exactly
-    and a key at full value alone is the deformed cage (exact mode: one key per frame). linear (the compressed and
-    muscle modes, whose keys are blended with any weights): the animated keys are instead the deform's derivative at
-    the rest along the skin key's displacement (a finite difference over LINEARISE_M), so that blends of them follow
-    the deform to first order rather than each key's own secant. Everything made is listed in `made` (addon.speech
-    undoes it on a failure). Returns the names of the actions made."""
-    from . import speech
-
+def bake_render_keys(skin, key_names, fcurves, made, linear=False):
+    """Give every render mesh of `skin` the shape keys of the speech bake the skin just got (addon.speech's write,
+    under its temporary names): a key per skin key, of the same name, its curve (in `fcurves`, the skin keys') to be
+    copied by the caller. The dense mesh's own shape keys are kept; a Basis is added when it has none. A key is
+    dense_rest + deform(skin key) − deform(skin reference), so zero weights are the dense rest exactly and a key at
+    full value alone is the deformed cage (exact mode: one key per frame). linear (the compressed and muscle modes,
+    whose keys are blended with any weights): the animated keys are instead the deform's derivative at the rest along
+    the skin key's displacement (a finite difference over LINEARISE_M), so that blends of them follow the deform to
+    first order rather than each key's own secant. Every key made is listed in `made` (addon.speech undoes it on a
+    failure). Returns the Key datablocks of the render meshes, for the caller's actions."""
     dense_objects = render_meshes(skin)
     if not dense_objects:
         return []
     skin_key = skin.data.shape_keys
     n = len(skin.data.vertices)
+    animated = {fc.data_path for fc in fcurves}
 
     def skin_co(kb):
         co = np.empty(3 * n, np.float32)
         kb.points.foreach_get("co", co)
-        return co.reshape(n, 3)
+        return co.reshape(n, 3).astype(np.float64)
 
-    curves = {}
-    for fc in fcurves:
-        k = len(fc.keyframe_points)
-        co = np.empty(2 * k, np.float32)
-        fc.keyframe_points.foreach_get("co", co)
-        curves[fc.data_path] = (co[0::2].astype(np.float64), co[1::2].astype(np.float64))
-    actions = []
+    skin_ref = skin_co(skin_key.reference_key)
+    out = []
     for dense in dense_objects:
         writer = RenderMeshWriter(skin, dense)
         if dense.data.shape_keys is None:
             basis = dense.shape_key_add(name="Basis", from_mix=False)
             made.append(("render_key", dense.name, basis.name))
-            writer.key_block = dense.data.shape_keys.reference_key
         key = dense.data.shape_keys
         ref = key.reference_key
         d = len(dense.data.vertices)
         rest = np.empty(3 * d, np.float32)
         ref.points.foreach_get("co", rest)
         rest = rest.reshape(d, 3).astype(np.float64)
-        skin_ref = skin_co(skin_key.reference_key).astype(np.float64)
         base = writer.positions64(skin_ref)
         for name in key_names:
             skb = skin_key.key_blocks[name]
@@ -359,23 +351,16 @@ def bake_render_keys(skin, key_names, fcurves, start_frame, made, linear=False):
             kb.relative_key = ref
             kb.slider_min = skb.slider_min
             kb.value = 0.0
-            step = skin_co(skb).astype(np.float64) - skin_ref
+            step = skin_co(skb) - skin_ref
             size = float(np.abs(step).max(initial=0.0))
-            if linear and f'key_blocks["{name}"].value' in curves and size > LINEARISE_M:
+            if linear and f'key_blocks["{name}"].value' in animated and size > LINEARISE_M:
                 eps = LINEARISE_M / size
                 moved = (writer.positions64(skin_ref + eps * step) - base) / eps
             else:
                 moved = writer.positions64(skin_ref + step) - base
             kb.points.foreach_set("co", np.ascontiguousarray(rest + moved, np.float32).ravel())
-        action, dense_fcurves, slot = speech._new_action(f"{speech.TEMP_PREFIX}Speech Keys {dense.name}", 'KEY', key)
-        made.append(("action", action.name))
-        for name in key_names:
-            path = f'key_blocks["{name}"].value'
-            if path in curves:
-                speech._curve(dense_fcurves, path, 0, *curves[path])
-        speech._push_to_track(key, action, slot, start_frame, made)
-        actions.append(action.name)
-    return actions
+        out.append(key)
+    return out
 
 
 def remove_render_key(dense_name, key_name):

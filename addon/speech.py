@@ -337,8 +337,17 @@ def _write(skin, scene, plan, frames, made):
         keys.append(add_key("viseme " + name, displacement).name)
     _push_to_track(key, action, slot, frames[0], made)
     actions = [action.name]
-    # Render meshes (addon.cage) get the same keys, deformed from the skin's, and curves of their own.
-    actions += cage.bake_render_keys(skin, keys, fcurves, frames[0], made, linear=mode != "exact")
+    # Render meshes (addon.cage) get the same keys, deformed from the skin's, and copies of their curves.
+    for dense_key in cage.bake_render_keys(skin, keys, fcurves, made, linear=mode != "exact"):
+        a, fc, s = _new_action(f"{TEMP_PREFIX}Speech Keys {dense_key.user.name}", 'KEY', dense_key)
+        made.append(("action", a.name))
+        for src in fcurves:
+            k = len(src.keyframe_points)
+            co = np.empty(2 * k, np.float32)
+            src.keyframe_points.foreach_get("co", co)
+            _curve(fc, src.data_path, src.array_index, co[0::2], co[1::2])
+        _push_to_track(dense_key, a, s, frames[0], made)
+        actions.append(a.name)
 
     objs = scene_io.head_objects(skin)
     jaw = objs.get("MANDIBLE")
