@@ -23,7 +23,8 @@ _sessions = []          # running PreviewSessions (stop_all ends them)
 
 class Applier:
     """Writes interpolated frames onto the head: skin positions (rest + displacement) through the fast paths, the
-    mandible's channels (jaw rotation and slide) and the skin object's rotation (head motion) about the pivot.
+    render meshes bound to the skin (addon.cage: deformed from those positions), the mandible's channels (jaw
+    rotation and slide) and the skin object's rotation (head motion) about the pivot.
 
     The skin's own positions are saved on creation and written back by restore(). With shape keys the frame goes into
     the reference key while the other keys are muted (Blender shows keys, not vertex positions), and both are put

@@ -261,19 +261,27 @@ def blender_figures(scan="igea_mm", triangles=3500, keys=90, repeats=REPEATS):
 
 
 def plot(path, rows):
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    """A PNG: per cage size and pose, bars of the cage-driven error (max light, RMS dark) and of the two
+    simulations' own disagreement at the cage vertices (sim_max_mm), mm."""
+    import cv2
 
-    fig, ax = plt.subplots(figsize=(7, 4))
-    for n in sorted({r["cage_triangles"] for r in rows}):
-        sub = [r for r in rows if r["cage_triangles"] == n]
-        ax.bar([f"{r['pose']}\n{n}" for r in sub], [r["max_mm"] for r in sub], label=f"max, cage {n}")
-        ax.plot([f"{r['pose']}\n{n}" for r in sub], [r["rms_mm"] for r in sub], "ko")
-    ax.set_ylabel("cage-driven vs direct, mm (bars max, dots RMS)")
-    ax.tick_params(axis="x", labelsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    W, H = 900, 60 + 46 * len(rows)
+    img = np.full((H, W, 3), 255, np.uint8)
+    x0, bw = 260, 480
+    top = max(max(r["max_mm"], r["sim_max_mm"]) for r in rows)
+    cv2.putText(img, "cage-driven vs direct dense simulation, mm (Lee Perry-Smith)", (10, 24),
+                cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 1)
+    for k, r in enumerate(rows):
+        y = 44 + 46 * k
+        cv2.putText(img, f"cage {r['cage_triangles']}: {r['pose']}", (10, y + 16), cv2.FONT_HERSHEY_SIMPLEX, 0.42,
+                    (0, 0, 0), 1)
+        for j, (key, colour) in enumerate((("max_mm", (230, 170, 120)), ("rms_mm", (170, 80, 20)),
+                                           ("sim_max_mm", (120, 120, 230)))):
+            length = int(r[key] / top * bw)
+            cv2.rectangle(img, (x0, y + 13 * j), (x0 + max(length, 1), y + 13 * j + 10), colour, -1)
+            cv2.putText(img, f"{key} {r[key]:.2f}", (x0 + length + 5, y + 13 * j + 9), cv2.FONT_HERSHEY_SIMPLEX,
+                        0.33, (0, 0, 0), 1)
+    cv2.imwrite(str(path), img)
 
 
 def main(args):
