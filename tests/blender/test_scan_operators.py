@@ -48,7 +48,10 @@ def test_decimate_scan_keeps_the_bound_and_the_original(addon, lps):
     after_v, after_f = _world(lps)
     assert np.array_equal(before_v, after_v) and np.array_equal(before_f, after_f)     # the scan is untouched
     cv, cf = _world(cage)
-    assert len(cf) <= 3000
+    report = json.loads(cage.mimetic.scan_report)
+    step = report["steps"]["decimate"]
+    # Whichever comes first: the count, or the bound (then the count is not reached).
+    assert len(cf) <= 3000 or step["stopped_by"] == "max_error"
     # The PLY is in mm and imported as Blender units: the cage sits on the scan in the same units.
     rng = np.random.default_rng(7)
     t = before_v[before_f[rng.choice(len(before_f), 3000, replace=False)]]
@@ -56,8 +59,6 @@ def test_decimate_scan_keeps_the_bound_and_the_original(addon, lps):
     samples = np.concatenate([np.einsum("ki,kij->kj", r, t), before_v[rng.choice(len(before_v), 1000)]])
     d = point_triangle_distances(samples, cv, cf)
     assert d.max() <= 1.0 + 1e-3, f"brute-force max error {d.max():.3f} mm over the 1.0 mm bound"
-    report = json.loads(cage.mimetic.scan_report)
-    step = report["steps"]["decimate"]
     assert step["max_error_mm"] <= 1.0 and step["triangles"] == len(cf)
     assert d.max() <= step["max_error_mm"] + 0.05          # the report's dense-sample figure bounds what we find
     assert report["normalise"]["units"] == "mm"
