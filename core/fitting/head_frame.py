@@ -36,6 +36,9 @@ TIP_RADIUS = 0.05
 TIP_DEPTH = 0.05
 NOSE_WIDTH_RATIO = 0.85
 CHIN_WIDTH = 2.5
+# How far the eye-corner-to-chin line leans back from vertical in a head standing upright: 17.9 deg on the Lee
+# Perry-Smith scan, 11.2 deg on Igea (their landmark files), so ~14.5 +- 3.5 deg; applied when up comes from landmarks.
+EYE_CHIN_TILT_DEG = 14.5
 LANDMARK_PAIRS = ("eye_outer", "eye_inner", "lip_corner", "gonion", "tragus")
 
 
@@ -89,6 +92,10 @@ def _frame_from_landmarks(landmarks):
         raise MimeticError("the landmarks' eyes and chin lie on the left/right line: no up direction")
     up /= np.linalg.norm(up)
     forward = np.cross(left, up)
+    # The eye-to-chin line leans back from the vertical of the head frame (the chin is ahead of the eyes).
+    tilt = np.radians(EYE_CHIN_TILT_DEG)
+    up = np.cos(tilt) * up + np.sin(tilt) * forward
+    forward = np.cross(left, up)
     doubts = []
     if "nose_tip" in landmarks and (np.asarray(landmarks["nose_tip"], float) - np.mean(eyes, axis=0)) @ forward < 0:
         doubts.append("the nose tip is behind the eyes in the landmark frame: are left and right swapped?")
@@ -109,7 +116,6 @@ def _mirror_plane(v, f, samples, centre, axes, scale):
         residuals.append(float(np.median(d)) / scale)
     best = int(np.argmin(residuals))
     n, o = axes[:, best].copy(), float(axes[:, best] @ centre)
-    residual = residuals[best]
     for _ in range(12):
         q, d, _ = closest_points(v, f, _reflect(samples, n, o), bvh)
         # q, the surface point nearest the sample's reflection, is its mirror partner: the plane bisects them.
@@ -242,7 +248,8 @@ def detect_head_frame(vertices: np.ndarray, faces: np.ndarray,
         if max(lengths) > 2.0 * scale:                   # a neck cut runs around the neck
             side = float((v[big].mean(axis=0) - centre) @ up_a) / scale
             vote -= 4.0 * side
-            up_reason += f"; the largest opening ({max(lengths) / scale:.1f} x the size) lies {'below' if side < 0 else 'above'}"
+            where = "below" if side < 0 else "above"
+            up_reason += f"; the largest opening ({max(lengths) / scale:.1f} x the size) lies {where}"
     # The chin: a second, slightly wider tip 25-80 degrees from the nose, on the lower side.
     offset = (np.arange(360) - i_nose + 180) % 360 - 180
     chin = candidate & (np.abs(offset) >= 25) & (np.abs(offset) <= 80) & (width <= CHIN_WIDTH * width[i_nose])
@@ -250,7 +257,8 @@ def detect_head_frame(vertices: np.ndarray, faces: np.ndarray,
         j = int(np.flatnonzero(chin)[np.argmin(width[chin])])
         below = float((tips[j] - tips[i_nose]) @ a2)
         vote -= np.sign(below) * 1.0
-        up_reason += f"; a chin-like tip {abs(int(offset[j]))} degrees from the nose lies {'below' if below < 0 else 'above'} it"
+        where = "below" if below < 0 else "above"
+        up_reason += f"; a chin-like tip {abs(int(offset[j]))} degrees from the nose lies {where} it"
     up = up_a if vote >= 0 else -up_a
     up_conf = float(np.clip(abs(vote) / 0.3, 0.0, 1.0))
     if up_conf < 0.5:

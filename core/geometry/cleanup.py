@@ -338,7 +338,7 @@ def clean_mesh(vertices: np.ndarray, faces: np.ndarray, *, merge: bool = True, l
     Raises MimeticError (naming `name`) for an empty mesh, non-finite vertices, bad indices, more than MAX_FACES
     triangles, or a mesh with nothing left after the clean-up.
     """
-    from .denoise import taubin_smooth          # holes and denoise build on this module's steps
+    from .denoise import taubin_smooth  # holes and denoise build on this module's steps
     from .holes import fill_holes
 
     t_all = time.perf_counter()

@@ -61,7 +61,8 @@ def taubin_smooth(vertices: np.ndarray, faces: np.ndarray, amount_mm: float | No
     limit = MAX_ITERATIONS if iterations is None else int(iterations)
     done = 0
     previous = 0.0
-    for done in range(1, limit + 1):
+    while done < limit:
+        done += 1
         v = v + TAUBIN_LAMBDA * laplacian(v)
         v = v + TAUBIN_MU * laplacian(v)
         if target is not None:
@@ -70,8 +71,6 @@ def taubin_smooth(vertices: np.ndarray, faces: np.ndarray, amount_mm: float | No
             if mean >= target or mean - previous < 1e-4 * target:
                 break
             previous = mean
-    if limit == 0:
-        done = 0
     report: dict[str, Any] = {"iterations": done, "volume_change_pct": None,
                               "volume_change_before_correction_pct": None}
     if closed:

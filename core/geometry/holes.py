@@ -168,9 +168,8 @@ def _cgls(rows, cols, vals, n_rows, n_free, rhs, x0):
     gamma = np.sum(s * s, axis=0)
     gamma0 = np.maximum(gamma, 1e-300)
     it = 0
-    for it in range(FAIRING_MAX_ITERATIONS):
-        if np.all(gamma <= FAIRING_TOLERANCE ** 2 * gamma0):
-            break
+    while it < FAIRING_MAX_ITERATIONS and not np.all(gamma <= FAIRING_TOLERANCE ** 2 * gamma0):
+        it += 1
         q = A(p)
         alpha = gamma / np.maximum(np.sum(q * q, axis=0), 1e-300)
         x += alpha * p

@@ -240,3 +240,45 @@ def test_bad_landmark_files_raise_naming_the_file(tmp_path):
     chin.write_text(json.dumps({"landmarks": {"chin": [0, "a", 1]}}))
     with pytest.raises(MimeticError, match="chin.json: landmark 'chin' must be three finite numbers"):
         read_landmarks(chin, report)
+
+
+# --- glTF / GLB and axes found from the mesh ------------------------------------------------------------------------
+
+def test_glb_scene_meshes_are_placed_by_their_node_transforms(tmp_path):
+    a = trimesh.creation.box(extents=[150.0, 230.0, 190.0])
+    b = trimesh.Trimesh([[-5, -5, -5], [5, -5, -5], [-5, 5, -5], [-5, -5, 5]],
+                        [[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
+    scene = trimesh.Scene()
+    scene.add_geometry(a, node_name="head")
+    move = np.eye(4)
+    move[:3, 3] = [200.0, 0.0, 0.0]
+    scene.add_geometry(b, node_name="bit", transform=move)
+    path = tmp_path / "parts.glb"
+    scene.export(path)
+    mesh, report = load_scan(path)
+    assert report["format"] == "glb" and report["faces"] == 16 and report["units"] == "mm"
+    # The tetrahedron sits 200 mm along file +x = head +X: its far corner at 0.205 m.
+    assert mesh.vertices[:, 0].max() == pytest.approx(0.205) and mesh.vertices[:, 0].min() == pytest.approx(-0.075)
+    _, kept = load_scan(path, largest_component=True)
+    assert kept["removed_component_face_counts"] == [4] and kept["faces"] == 12
+
+
+def test_auto_axes_find_the_frame_of_a_turned_scan(tmp_path, shared_data):
+    src = shared_data / "heads" / "leeperrysmith_mm.ply"
+    if not src.is_file():
+        pytest.skip(f"scan {src} is absent")
+    reference, _ = load_scan(src)
+    t = np.radians(40.0)
+    turn = np.array([[1, 0, 0], [0, np.cos(t), -np.sin(t)], [0, np.sin(t), np.cos(t)]]) @ \
+        np.array([[0, 0, 1], [0, 1, 0], [-1, 0, 0]])                       # some file frame, not axis-aligned
+    file_v = reference.vertices @ turn.T * 1000.0
+    path = tmp_path / "turned.ply"
+    trimesh.Trimesh(file_v, reference.faces, process=False).export(path)
+    mesh, report = load_scan(path, up="auto", forward="auto")
+    assert report["axes_doubts"] == [] and report["axes_confidence"] > 0.5 and "nose" in report["axes_reason"]
+    assert np.allclose(report["file_to_head"][:3, :3], 0.001 * report["axes_rotation"])
+    R = report["axes_rotation"] @ turn                                    # head frame -> head frame: ~identity
+    assert np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))) < 3.0
+    assert np.abs(mesh.vertices - reference.vertices @ R.T).max() < 1e-6          # the PLY stores float32
+    with pytest.raises(MimeticError, match="both be 'auto'"):
+        load_scan(path, up="auto", forward="+z")
