@@ -18,6 +18,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..errors import MimeticError
+from ..geometry.cleanup import boundary_edges
 from ..geometry.mesh import boundary_loops
 from ..geometry.proximity import build_bvh, closest_points
 
@@ -138,13 +139,12 @@ def _mirror_plane(v, f, samples, centre, axes, scale):
 def _cap_widths(points2, lateral, directions, depth):
     """For each direction (k, 2): the extreme point's index and the lateral half-width of the cap within `depth`
     of it (the points' spread across the mirror plane)."""
-    h = points2 @ directions.T                         # (n, k)
-    top = h.max(axis=0)
-    extreme = h.argmax(axis=0)
+    h = directions @ points2.T                         # (k, n): rows contiguous for the reductions
+    extreme = h.argmax(axis=1)
+    top = h[np.arange(len(directions)), extreme]
     width = np.empty(len(directions))
     for i in range(len(directions)):
-        cap = h[:, i] >= top[i] - depth
-        width[i] = np.abs(lateral[cap]).max()
+        width[i] = np.abs(lateral[h[i] >= top[i] - depth]).max()
     return extreme, width
 
 
@@ -239,8 +239,8 @@ def detect_head_frame(vertices: np.ndarray, faces: np.ndarray,
     vote = float(np.log(end_width[1] / max(end_width[0], 1e-300)))       # > 0: +up_a is the narrower end
     up_reason = f"cap widths {end_width[0] / scale:.2f} vs {end_width[1] / scale:.2f} of the size"
     try:
-        loops = boundary_loops(f) if len(f) else []
-    except MimeticError:
+        loops = boundary_loops(f) if len(boundary_edges(f, len(v))) else []
+    except MimeticError:                                 # a pinched boundary: no neck-cut cue
         loops = []
     if loops:
         lengths = [float(np.linalg.norm(v[lp] - v[np.roll(lp, -1)], axis=1).sum()) for lp in loops]

@@ -18,8 +18,9 @@ from ..jit import LazyKernels
 # Faces whose doubled area is below DEGENERATE_AREA x the squared bounding-box diagonal are degenerate (slivers that
 # carry no surface; their normals are noise).
 DEGENERATE_AREA = 1e-14
-# Above this many faces clean_mesh refuses: its tables (sorted edge keys, corner labels) take ~300 bytes per face,
-# so 12 M faces is ~4 GB, the most a desktop can be asked for. Decimate such a scan in its scanner software first.
+# Above this many faces clean_mesh refuses: its tables (sorted edge keys, corner labels) peak at ~600 bytes per face
+# (measured: 10 M faces, 5.8 GB, 85 s on a shared 2-core machine), so 12 M faces is ~7 GB, the most a desktop can be
+# asked for. Decimate such a scan in its scanner software first.
 MAX_FACES = 12_000_000
 
 _kernel = LazyKernels(globals())
@@ -36,23 +37,33 @@ def merge_duplicate_vertices(vertices: np.ndarray, faces: np.ndarray) -> tuple[n
     return vertices[first[order]], rank[inverse][faces], len(vertices) - len(uniq)
 
 
+@_kernel
+def _union_find_kernel(a, b, n):
+    """Union-find with path halving; every root is the smallest node of its set (a union hangs the larger root
+    under the smaller), so the labels are canonical."""
+    parent = np.arange(n)
+    for i in range(a.shape[0]):
+        x, y = a[i], b[i]
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        while parent[y] != y:
+            parent[y] = parent[parent[y]]
+            y = parent[y]
+        if x < y:
+            parent[y] = x
+        elif y < x:
+            parent[x] = y
+    for i in range(n):
+        parent[i] = parent[parent[i]]           # parents have smaller indices, so one pass in order reaches roots
+    return parent
+
+
 def _label_links(a: np.ndarray, b: np.ndarray, n: int) -> np.ndarray:
     """(n,) int64 label per node of the graph with links a[i] - b[i]: the smallest node index of its component."""
-    label = np.arange(n, dtype=np.int64)
-    while True:
-        # Hook each link's larger label onto its smaller one, then jump pointers to the roots.
-        lo = np.minimum(label[a], label[b])
-        new = label.copy()
-        np.minimum.at(new, label[a], lo)
-        np.minimum.at(new, label[b], lo)
-        while True:
-            jumped = new[new]
-            if np.array_equal(jumped, new):
-                break
-            new = jumped
-        if np.array_equal(new, label):
-            return label
-        label = new
+    _kernel.compile()
+    return _union_find_kernel(np.ascontiguousarray(a, dtype=np.int64), np.ascontiguousarray(b, dtype=np.int64),
+                              int(n))
 
 
 def connected_components(faces: np.ndarray, n_vertices: int) -> np.ndarray:
@@ -71,9 +82,9 @@ def remove_degenerate_faces(vertices: np.ndarray, faces: np.ndarray) -> tuple[np
     faces = np.asarray(faces, dtype=np.int64)
     if len(faces) == 0:
         return faces, 0
-    tri = vertices[faces]
-    diag2 = float(np.sum(np.ptp(vertices[faces.ravel()], axis=0) ** 2))
-    area2 = np.sum(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]) ** 2, axis=1)
+    diag2 = float(np.sum(np.ptp(vertices, axis=0) ** 2))
+    p0 = vertices[faces[:, 0]]
+    area2 = np.sum(np.cross(vertices[faces[:, 1]] - p0, vertices[faces[:, 2]] - p0) ** 2, axis=1)
     repeated = (faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2]) | (faces[:, 0] == faces[:, 2])
     degenerate = repeated | (area2 <= (2 * DEGENERATE_AREA * diag2) ** 2)
     return faces[~degenerate], int(degenerate.sum())
@@ -133,6 +144,20 @@ def _edge_table(faces: np.ndarray, n_vertices: int) -> tuple[np.ndarray, np.ndar
     edge_of = np.empty(len(ks), np.int64)
     edge_of[order] = np.cumsum(head) - 1
     return order, start, edge_of, a < b
+
+
+def boundary_edges(faces: np.ndarray, n_vertices: int) -> np.ndarray:
+    """(k, 2) int64 the edges used by exactly one face, directed as that face runs them (a fast check for holes:
+    one sort of 3m integer keys). faces: (m, 3) int."""
+    faces = np.asarray(faces, dtype=np.int64)
+    if len(faces) == 0:
+        return np.zeros((0, 2), np.int64)
+    order, start, _, _ = _edge_table(faces, n_vertices)
+    rows = order[start[:-1][np.diff(start) == 1]]
+    m = len(faces)
+    a = faces[rows % m, rows // m]
+    b = faces[rows % m, (rows // m + 1) % 3]
+    return np.stack([a, b], axis=1)
 
 
 def repair_nonmanifold_edges(faces: np.ndarray, n_vertices: int) -> tuple[np.ndarray, int]:
@@ -308,7 +333,7 @@ def _validate(vertices, faces, name):
     if f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
         raise MimeticError(f"{name}: the mesh has no triangles (got faces of shape {f.shape}, need (m, 3))")
     if len(f) > MAX_FACES:
-        raise MimeticError(f"{name}: {len(f):,} triangles is more than clean-up handles ({MAX_FACES:,}, about 4 GB "
+        raise MimeticError(f"{name}: {len(f):,} triangles is more than clean-up handles ({MAX_FACES:,}, about 7 GB "
                            f"of memory); decimate the scan in its scanner software first")
     bad = ~np.isfinite(v).all(axis=1)
     if bad.any():

@@ -10,12 +10,40 @@ from typing import Any
 import numpy as np
 
 from ..errors import MimeticError
-from .mesh import edges_with_counts, vertex_normals
+from ..jit import LazyKernels
+from .cleanup import boundary_edges
+from .mesh import vertex_normals
 
 # Taubin's values: pass-band frequency k_PB = 1/lambda + 1/mu ~ 0.1.
 TAUBIN_LAMBDA = 0.5
 TAUBIN_MU = -0.53
 MAX_ITERATIONS = 200          # lambda|mu pairs
+
+_kernel = LazyKernels(globals(), fastmath=True)
+
+
+@_kernel
+def _umbrella_step(src, dst, indptr, nbr, movable, factor):
+    """dst = src + factor * (mean of the neighbours - src) at movable vertices (the uniform umbrella operator)."""
+    for i in range(src.shape[0]):
+        k0, k1 = indptr[i], indptr[i + 1]
+        if not movable[i] or k1 == k0:
+            for d in range(3):
+                dst[i, d] = src[i, d]
+            continue
+        for d in range(3):
+            acc = 0.0
+            for k in range(k0, k1):
+                acc += src[nbr[k], d]
+            dst[i, d] = src[i, d] + factor * (acc / (k1 - k0) - src[i, d])
+
+
+@_kernel
+def _mean_distance(a, b):
+    total = 0.0
+    for i in range(a.shape[0]):
+        total += np.sqrt((a[i, 0] - b[i, 0]) ** 2 + (a[i, 1] - b[i, 1]) ** 2 + (a[i, 2] - b[i, 2]) ** 2)
+    return total / max(a.shape[0], 1)
 
 
 def signed_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
@@ -40,33 +68,36 @@ def taubin_smooth(vertices: np.ndarray, faces: np.ndarray, amount_mm: float | No
         raise MimeticError("denoise: give either amount_mm or iterations")
     if amount_mm is not None and not (np.isfinite(amount_mm) and amount_mm > 0):
         raise MimeticError(f"denoise: the amount must be a positive number of millimetres, got {amount_mm}")
+    _kernel.compile()
     f = np.asarray(faces, dtype=np.int64)
-    v0 = np.asarray(vertices, dtype=np.float64)
-    edges, counts = edges_with_counts(f)
-    boundary = np.zeros(len(v0), bool)
-    boundary[edges[counts == 1].ravel()] = True
+    v0 = np.ascontiguousarray(vertices, dtype=np.float64)
+    n = len(v0)
+    boundary = np.zeros(n, bool)
+    boundary[boundary_edges(f, n).ravel()] = True
     closed = not boundary.any()
-    a = np.concatenate([edges[:, 0], edges[:, 1]])
-    b = np.concatenate([edges[:, 1], edges[:, 0]])
-    degree = np.bincount(a, minlength=len(v0)).astype(float)
-    movable = (~boundary & (degree > 0))[:, None]
-    inv_degree = 1.0 / np.maximum(degree, 1.0)
-
-    def laplacian(x):
-        s = np.stack([np.bincount(a, weights=x[b, d], minlength=len(x)) for d in range(3)], axis=1)
-        return (s * inv_degree[:, None] - x) * movable
+    # Neighbour lists (CSR) from the unique undirected edges.
+    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    key = np.unique(np.minimum(e[:, 0], e[:, 1]) * np.int64(n) + np.maximum(e[:, 0], e[:, 1]))
+    a = np.concatenate([key // n, key % n])
+    b = np.concatenate([key % n, key // n])
+    order = np.argsort(a, kind="stable")
+    nbr = np.ascontiguousarray(b[order])
+    indptr = np.zeros(n + 1, np.int64)
+    np.cumsum(np.bincount(a, minlength=n), out=indptr[1:])
+    movable = ~boundary
 
     v = v0.copy()
+    tmp = np.empty_like(v)
     target = None if amount_mm is None else amount_mm / 1000.0
     limit = MAX_ITERATIONS if iterations is None else int(iterations)
     done = 0
     previous = 0.0
     while done < limit:
         done += 1
-        v = v + TAUBIN_LAMBDA * laplacian(v)
-        v = v + TAUBIN_MU * laplacian(v)
+        _umbrella_step(v, tmp, indptr, nbr, movable, TAUBIN_LAMBDA)
+        _umbrella_step(tmp, v, indptr, nbr, movable, TAUBIN_MU)
         if target is not None:
-            mean = float(np.linalg.norm(v - v0, axis=1).mean())
+            mean = _mean_distance(v, v0)
             # Past the noise the filter barely moves the mesh; more pairs would only creep, so stop there too.
             if mean >= target or mean - previous < 1e-4 * target:
                 break

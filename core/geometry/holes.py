@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from ..jit import LazyKernels
+from .cleanup import boundary_edges
 from .mesh import boundary_loops
 
 # Liepa's density factor: a triangle is split at its centroid while the centroid is farther than SPLIT_DENSITY x the
@@ -249,7 +250,7 @@ def fill_holes(vertices: np.ndarray, faces: np.ndarray, max_perimeter: float,
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
     report: dict[str, Any] = {"holes_filled": 0, "holes_kept": 0, "filled": [], "kept_perimeters_mm": []}
-    loops = boundary_loops(f) if len(f) else []
+    loops = boundary_loops(f) if len(boundary_edges(f, len(v))) else []
     if not loops:
         report["seconds"] = time.perf_counter() - t0
         return v, f, report
