@@ -54,3 +54,23 @@ def test_long_loops_are_kept_and_reported():
     assert circle_mm < r["kept_perimeters_mm"][0] < 1.6 * circle_mm
     _, f3, rep = clean_mesh(v, f, fill_holes_max_mm=600.0)
     assert rep["holes_filled"] == 1 and (edges_with_counts(f3)[1] == 2).all()
+
+
+def test_a_hole_cut_in_a_real_scan_is_filled_near_the_cut_surface(shared_data):
+    from mimetic.core.geometry.proximity import closest_points
+    from mimetic.core.io.scan import load_scan
+    path = shared_data / "heads" / "leeperrysmith_mm.ply"
+    if not path.is_file():
+        pytest.skip(f"scan {path} is absent")
+    mesh, _ = load_scan(path)
+    v, f = mesh.vertices, mesh.faces.astype(np.int64)
+    cheek = v[np.argmin(np.linalg.norm(v - [0.05, -0.09, 0.06], axis=1))]
+    keep = np.linalg.norm(v[f].mean(axis=1) - cheek, axis=1) > 0.02           # a 40 mm wide hole in the cheek
+    v2, f2, _ = drop_unreferenced_vertices(v, f[keep])
+    v3, f3, r = clean_mesh(v2, f2, fill_holes_max_mm=250.0)
+    assert r["holes_filled"] >= 1 and r["holes_kept"] == 0
+    assert (edges_with_counts(f3)[1] == 2).all() and manifold_problems(f3, len(v3)) == []
+    new = v3[len(v2):]
+    _, d, _ = closest_points(v, f, new)                                       # against the surface that was cut
+    print(f"\ncheek hole: {len(new)} new vertices, {d.max() * 1000:.2f} mm max, {d.mean() * 1000:.2f} mm mean")
+    assert len(new) > 20 and d.max() < 0.0025 and d.mean() < 0.001
