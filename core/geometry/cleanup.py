@@ -27,14 +27,26 @@ _kernel = LazyKernels(globals())
 
 
 def merge_duplicate_vertices(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
-    """Merge vertices with identical coordinates. Returns (vertices (k, 3), faces (m, 3) remapped, merged count)."""
-    uniq, first, inverse = np.unique(vertices, axis=0, return_index=True, return_inverse=True)
-    inverse = inverse.ravel()
-    # Keep the file's vertex order (the first occurrence of each position), so indices stay recognisable.
-    order = np.argsort(first)
-    rank = np.empty(len(order), np.int64)
-    rank[order] = np.arange(len(order))
-    return vertices[first[order]], rank[inverse][faces], len(vertices) - len(uniq)
+    """Merge vertices with identical coordinates. Returns (vertices (k, 3), faces (m, 3) remapped, merged count).
+
+    The kept vertices are the first occurrence of each position, in the file's order (indices stay recognisable).
+    """
+    vertices = np.asarray(vertices)
+    if len(vertices) == 0:
+        return vertices, np.asarray(faces), 0
+    # A lexicographic sort of the three columns (stable, so each run of equal positions starts with its first
+    # occurrence) is several times faster than np.unique(axis=0) on millions of rows.
+    order = np.lexsort(vertices.T[::-1])
+    s = vertices[order]
+    new = np.ones(len(s), bool)
+    new[1:] = np.any(s[1:] != s[:-1], axis=1)
+    group = np.cumsum(new) - 1
+    first = order[new]                                   # the first occurrence of each position
+    rank_of_group = np.empty(len(first), np.int64)
+    rank_of_group[np.argsort(first, kind="stable")] = np.arange(len(first))
+    index = np.empty(len(vertices), np.int64)
+    index[order] = rank_of_group[group]
+    return vertices[np.sort(first)], index[faces], len(vertices) - len(first)
 
 
 @_kernel

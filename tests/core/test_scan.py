@@ -282,3 +282,11 @@ def test_auto_axes_find_the_frame_of_a_turned_scan(tmp_path, shared_data):
     assert np.abs(mesh.vertices - reference.vertices @ R.T).max() < 1e-6          # the PLY stores float32
     with pytest.raises(MimeticError, match="both be 'auto'"):
         load_scan(path, up="auto", forward="+z")
+
+
+def test_auto_axes_on_a_box_report_their_doubts(tmp_path):
+    mesh, report = load_scan(_box_file(tmp_path, "head_box", [150.0, 230.0, 190.0], "stl"), up="auto",
+                             forward="auto")
+    assert report["axes_doubts"] and report["axes_confidence"] < 0.3
+    assert np.allclose(report["axes_rotation"] @ report["axes_rotation"].T, np.eye(3))
+    assert len(mesh.vertices) == 8 and report["merged_vertices"] == 28
