@@ -18,7 +18,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..errors import MimeticError
-from ..geometry.cleanup import boundary_edges
+from ..geometry.edge_table import boundary_edges
 from ..geometry.mesh import boundary_loops
 from ..geometry.proximity import build_bvh, closest_points
 

@@ -14,13 +14,16 @@ import numpy as np
 
 from ..errors import MimeticError
 from ..jit import LazyKernels
+from .denoise import taubin_smooth
+from .edge_table import edge_table
+from .holes import fill_holes
 
 # Faces whose doubled area is below DEGENERATE_AREA x the squared bounding-box diagonal are degenerate (slivers that
 # carry no surface; their normals are noise).
 DEGENERATE_AREA = 1e-14
 # Above this many faces clean_mesh refuses: its tables (sorted edge keys, corner labels) peak at ~600 bytes per face
-# (measured: 10 M faces, 5.8 GB, 85 s on a shared 2-core machine), so 12 M faces is ~7 GB, the most a desktop can be
-# asked for. Decimate such a scan in its scanner software first.
+# (measured: 10 M faces, 5.8 GB peak, 85-96 s on 2 cores shared with other jobs), so 12 M faces is ~7 GB, the most
+# a desktop can be asked for. Decimate such a scan in its scanner software first.
 MAX_FACES = 12_000_000
 
 _kernel = LazyKernels(globals())
@@ -141,37 +144,6 @@ def keep_largest_component(faces: np.ndarray, n_vertices: int) -> tuple[np.ndarr
     return faces[label == 0], [int(c) for c in counts[1:]]
 
 
-def _edge_table(faces: np.ndarray, n_vertices: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The 3m directed face edges (face f's k-th edge is row k*m + f, running faces[f, k] -> faces[f, (k+1) % 3])
-    grouped by undirected edge: (order (3m,) sorting the rows by edge, start (k+1,) of each edge's run in order,
-    edge_of (3m,) undirected edge index of each row, forward (3m,) bool: the row runs from the smaller index)."""
-    a = faces[:, [0, 1, 2]].T.ravel()
-    b = faces[:, [1, 2, 0]].T.ravel()
-    key = np.minimum(a, b) * np.int64(n_vertices) + np.maximum(a, b)
-    order = np.argsort(key, kind="stable")
-    ks = key[order]
-    head = np.ones(len(ks), bool)
-    head[1:] = ks[1:] != ks[:-1]
-    start = np.append(np.flatnonzero(head), len(ks))
-    edge_of = np.empty(len(ks), np.int64)
-    edge_of[order] = np.cumsum(head) - 1
-    return order, start, edge_of, a < b
-
-
-def boundary_edges(faces: np.ndarray, n_vertices: int) -> np.ndarray:
-    """(k, 2) int64 the edges used by exactly one face, directed as that face runs them (a fast check for holes:
-    one sort of 3m integer keys). faces: (m, 3) int."""
-    faces = np.asarray(faces, dtype=np.int64)
-    if len(faces) == 0:
-        return np.zeros((0, 2), np.int64)
-    order, start, _, _ = _edge_table(faces, n_vertices)
-    rows = order[start[:-1][np.diff(start) == 1]]
-    m = len(faces)
-    a = faces[rows % m, rows // m]
-    b = faces[rows % m, (rows // m + 1) % 3]
-    return np.stack([a, b], axis=1)
-
-
 def repair_nonmanifold_edges(faces: np.ndarray, n_vertices: int) -> tuple[np.ndarray, int]:
     """Faces removed until every edge has at most two, removing as few as possible.
 
@@ -184,7 +156,7 @@ def repair_nonmanifold_edges(faces: np.ndarray, n_vertices: int) -> tuple[np.nda
     m = len(faces)
     if m == 0:
         return faces, 0
-    order, start, edge_of, forward = _edge_table(faces, n_vertices)
+    order, start, edge_of, forward = edge_table(faces, n_vertices)
     count = np.diff(start)
     if not np.any(count > 2):
         return faces, 0
@@ -222,7 +194,7 @@ def split_nonmanifold_vertices(vertices: np.ndarray, faces: np.ndarray) -> tuple
         return vertices, faces, 0
     # Corners (face f, slot k) = node k*m + f. Two corners of one vertex are in one fan when their faces share an
     # edge through that vertex.
-    order, start, _, _ = _edge_table(faces, n)
+    order, start, _, _ = edge_table(faces, n)
     count = np.diff(start)
     if np.any(count > 2):
         raise MimeticError("split_nonmanifold_vertices needs every edge to have at most two faces")
@@ -298,7 +270,7 @@ def orient_faces(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, d
     stats = {"flipped_faces": 0, "inverted_components": 0, "orientation_conflicts": 0}
     if m == 0:
         return faces, stats
-    order, start, _, forward = _edge_table(faces, len(vertices))
+    order, start, _, forward = edge_table(faces, len(vertices))
     count = np.diff(start)
     if np.any(count > 2):
         raise MimeticError("orient_faces needs every edge to have at most two faces")
@@ -375,8 +347,6 @@ def clean_mesh(vertices: np.ndarray, faces: np.ndarray, *, merge: bool = True, l
     Raises MimeticError (naming `name`) for an empty mesh, non-finite vertices, bad indices, more than MAX_FACES
     triangles, or a mesh with nothing left after the clean-up.
     """
-    from .denoise import taubin_smooth  # holes and denoise build on this module's steps
-    from .holes import fill_holes
 
     t_all = time.perf_counter()
     v, f = _validate(vertices, faces, name)

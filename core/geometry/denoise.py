@@ -11,7 +11,7 @@ import numpy as np
 
 from ..errors import MimeticError
 from ..jit import LazyKernels
-from .cleanup import boundary_edges
+from .edge_table import boundary_edges
 from .mesh import vertex_normals
 
 # Taubin's values: pass-band frequency k_PB = 1/lambda + 1/mu ~ 0.1.

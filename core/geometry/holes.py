@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from ..jit import LazyKernels
-from .cleanup import boundary_edges
+from .edge_table import boundary_edges
 from .mesh import boundary_loops
 
 # Liepa's density factor: a triangle is split at its centroid while the centroid is farther than SPLIT_DENSITY x the
