@@ -14,45 +14,71 @@ import numpy as np
 
 from ..errors import MimeticError
 from ..jit import LazyKernels
+from .denoise import taubin_smooth
+from .edge_table import edge_table
+from .holes import fill_holes
 
 # Faces whose doubled area is below DEGENERATE_AREA x the squared bounding-box diagonal are degenerate (slivers that
 # carry no surface; their normals are noise).
 DEGENERATE_AREA = 1e-14
-# Above this many faces clean_mesh refuses: its tables (sorted edge keys, corner labels) take ~300 bytes per face,
-# so 12 M faces is ~4 GB, the most a desktop can be asked for. Decimate such a scan in its scanner software first.
+# Above this many faces clean_mesh refuses: its tables (sorted edge keys, corner labels) peak at ~600 bytes per face
+# (measured: 10 M faces, 5.8 GB peak, 85-96 s on 2 cores shared with other jobs), so 12 M faces is ~7 GB, the most
+# a desktop can be asked for. Decimate such a scan in its scanner software first.
 MAX_FACES = 12_000_000
 
 _kernel = LazyKernels(globals())
 
 
 def merge_duplicate_vertices(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
-    """Merge vertices with identical coordinates. Returns (vertices (k, 3), faces (m, 3) remapped, merged count)."""
-    uniq, first, inverse = np.unique(vertices, axis=0, return_index=True, return_inverse=True)
-    inverse = inverse.ravel()
-    # Keep the file's vertex order (the first occurrence of each position), so indices stay recognisable.
-    order = np.argsort(first)
-    rank = np.empty(len(order), np.int64)
-    rank[order] = np.arange(len(order))
-    return vertices[first[order]], rank[inverse][faces], len(vertices) - len(uniq)
+    """Merge vertices with identical coordinates. Returns (vertices (k, 3), faces (m, 3) remapped, merged count).
+
+    The kept vertices are the first occurrence of each position, in the file's order (indices stay recognisable).
+    """
+    vertices = np.asarray(vertices)
+    if len(vertices) == 0:
+        return vertices, np.asarray(faces), 0
+    # A lexicographic sort of the three columns (stable, so each run of equal positions starts with its first
+    # occurrence) is several times faster than np.unique(axis=0) on millions of rows.
+    order = np.lexsort(vertices.T[::-1])
+    s = vertices[order]
+    new = np.ones(len(s), bool)
+    new[1:] = np.any(s[1:] != s[:-1], axis=1)
+    group = np.cumsum(new) - 1
+    first = order[new]                                   # the first occurrence of each position
+    rank_of_group = np.empty(len(first), np.int64)
+    rank_of_group[np.argsort(first, kind="stable")] = np.arange(len(first))
+    index = np.empty(len(vertices), np.int64)
+    index[order] = rank_of_group[group]
+    return vertices[np.sort(first)], index[faces], len(vertices) - len(first)
+
+
+@_kernel
+def _union_find_kernel(a, b, n):
+    """Union-find with path halving; every root is the smallest node of its set (a union hangs the larger root
+    under the smaller), so the labels are canonical."""
+    parent = np.arange(n)
+    for i in range(a.shape[0]):
+        x, y = a[i], b[i]
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        while parent[y] != y:
+            parent[y] = parent[parent[y]]
+            y = parent[y]
+        if x < y:
+            parent[y] = x
+        elif y < x:
+            parent[x] = y
+    for i in range(n):
+        parent[i] = parent[parent[i]]           # parents have smaller indices, so one pass in order reaches roots
+    return parent
 
 
 def _label_links(a: np.ndarray, b: np.ndarray, n: int) -> np.ndarray:
     """(n,) int64 label per node of the graph with links a[i] - b[i]: the smallest node index of its component."""
-    label = np.arange(n, dtype=np.int64)
-    while True:
-        # Hook each link's larger label onto its smaller one, then jump pointers to the roots.
-        lo = np.minimum(label[a], label[b])
-        new = label.copy()
-        np.minimum.at(new, label[a], lo)
-        np.minimum.at(new, label[b], lo)
-        while True:
-            jumped = new[new]
-            if np.array_equal(jumped, new):
-                break
-            new = jumped
-        if np.array_equal(new, label):
-            return label
-        label = new
+    _kernel.compile()
+    return _union_find_kernel(np.ascontiguousarray(a, dtype=np.int64), np.ascontiguousarray(b, dtype=np.int64),
+                              int(n))
 
 
 def connected_components(faces: np.ndarray, n_vertices: int) -> np.ndarray:
@@ -71,9 +97,9 @@ def remove_degenerate_faces(vertices: np.ndarray, faces: np.ndarray) -> tuple[np
     faces = np.asarray(faces, dtype=np.int64)
     if len(faces) == 0:
         return faces, 0
-    tri = vertices[faces]
-    diag2 = float(np.sum(np.ptp(vertices[faces.ravel()], axis=0) ** 2))
-    area2 = np.sum(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]) ** 2, axis=1)
+    diag2 = float(np.sum(np.ptp(vertices, axis=0) ** 2))
+    p0 = vertices[faces[:, 0]]
+    area2 = np.sum(np.cross(vertices[faces[:, 1]] - p0, vertices[faces[:, 2]] - p0) ** 2, axis=1)
     repeated = (faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2]) | (faces[:, 0] == faces[:, 2])
     degenerate = repeated | (area2 <= (2 * DEGENERATE_AREA * diag2) ** 2)
     return faces[~degenerate], int(degenerate.sum())
@@ -118,23 +144,6 @@ def keep_largest_component(faces: np.ndarray, n_vertices: int) -> tuple[np.ndarr
     return faces[label == 0], [int(c) for c in counts[1:]]
 
 
-def _edge_table(faces: np.ndarray, n_vertices: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The 3m directed face edges (face f's k-th edge is row k*m + f, running faces[f, k] -> faces[f, (k+1) % 3])
-    grouped by undirected edge: (order (3m,) sorting the rows by edge, start (k+1,) of each edge's run in order,
-    edge_of (3m,) undirected edge index of each row, forward (3m,) bool: the row runs from the smaller index)."""
-    a = faces[:, [0, 1, 2]].T.ravel()
-    b = faces[:, [1, 2, 0]].T.ravel()
-    key = np.minimum(a, b) * np.int64(n_vertices) + np.maximum(a, b)
-    order = np.argsort(key, kind="stable")
-    ks = key[order]
-    head = np.ones(len(ks), bool)
-    head[1:] = ks[1:] != ks[:-1]
-    start = np.append(np.flatnonzero(head), len(ks))
-    edge_of = np.empty(len(ks), np.int64)
-    edge_of[order] = np.cumsum(head) - 1
-    return order, start, edge_of, a < b
-
-
 def repair_nonmanifold_edges(faces: np.ndarray, n_vertices: int) -> tuple[np.ndarray, int]:
     """Faces removed until every edge has at most two, removing as few as possible.
 
@@ -147,7 +156,7 @@ def repair_nonmanifold_edges(faces: np.ndarray, n_vertices: int) -> tuple[np.nda
     m = len(faces)
     if m == 0:
         return faces, 0
-    order, start, edge_of, forward = _edge_table(faces, n_vertices)
+    order, start, edge_of, forward = edge_table(faces, n_vertices)
     count = np.diff(start)
     if not np.any(count > 2):
         return faces, 0
@@ -185,7 +194,7 @@ def split_nonmanifold_vertices(vertices: np.ndarray, faces: np.ndarray) -> tuple
         return vertices, faces, 0
     # Corners (face f, slot k) = node k*m + f. Two corners of one vertex are in one fan when their faces share an
     # edge through that vertex.
-    order, start, _, _ = _edge_table(faces, n)
+    order, start, _, _ = edge_table(faces, n)
     count = np.diff(start)
     if np.any(count > 2):
         raise MimeticError("split_nonmanifold_vertices needs every edge to have at most two faces")
@@ -261,7 +270,7 @@ def orient_faces(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, d
     stats = {"flipped_faces": 0, "inverted_components": 0, "orientation_conflicts": 0}
     if m == 0:
         return faces, stats
-    order, start, _, forward = _edge_table(faces, len(vertices))
+    order, start, _, forward = edge_table(faces, len(vertices))
     count = np.diff(start)
     if np.any(count > 2):
         raise MimeticError("orient_faces needs every edge to have at most two faces")
@@ -308,7 +317,7 @@ def _validate(vertices, faces, name):
     if f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
         raise MimeticError(f"{name}: the mesh has no triangles (got faces of shape {f.shape}, need (m, 3))")
     if len(f) > MAX_FACES:
-        raise MimeticError(f"{name}: {len(f):,} triangles is more than clean-up handles ({MAX_FACES:,}, about 4 GB "
+        raise MimeticError(f"{name}: {len(f):,} triangles is more than clean-up handles ({MAX_FACES:,}, about 7 GB "
                            f"of memory); decimate the scan in its scanner software first")
     bad = ~np.isfinite(v).all(axis=1)
     if bad.any():
@@ -338,8 +347,6 @@ def clean_mesh(vertices: np.ndarray, faces: np.ndarray, *, merge: bool = True, l
     Raises MimeticError (naming `name`) for an empty mesh, non-finite vertices, bad indices, more than MAX_FACES
     triangles, or a mesh with nothing left after the clean-up.
     """
-    from .denoise import taubin_smooth          # holes and denoise build on this module's steps
-    from .holes import fill_holes
 
     t_all = time.perf_counter()
     v, f = _validate(vertices, faces, name)
