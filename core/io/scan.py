@@ -75,7 +75,8 @@ def choose_units(height: float, units: str = "auto", path: str | os.PathLike[str
     others = ", ".join(f"{h:.4g} m in {u}" for u, h in as_m.items())
     if not plausible:
         raise MimeticError(f"{path}: the scan is {height:.4g} file units tall ({others}); no unit makes it a "
-                           f"plausible head of {lo}-{hi} m — give units explicitly or check the file")
+                           f"plausible head of {lo}-{hi} m — give the units, or scale the scan to its real size (a "
+                           f"head is about 0.23 m chin to crown)")
     best = min(plausible, key=lambda u: abs(np.log(as_m[u] / TYPICAL_HEIGHT_M)))
     why = (f"bounding-box height {height:.4g} file units is {as_m[best]:.3f} m as {best}, the unit closest to a "
            f"typical head of {TYPICAL_HEIGHT_M} m (plausible {lo}-{hi} m with neck and shoulders; {others})")

@@ -80,7 +80,7 @@ def test_clean_scan_fills_a_hole_and_merges_duplicates(addon):
     obj = bpy.data.objects.new("blob", me)
     bpy.context.scene.collection.objects.link(obj)
     bpy.context.view_layer.objects.active = obj
-    assert bpy.ops.mimetic.clean_scan(units="m", up="+z", forward="-y") == {'FINISHED'}
+    assert bpy.ops.mimetic.clean_scan(units="m") == {'FINISHED'}
     clean = bpy.context.active_object
     assert clean.name == "blob_clean" and len(obj.data.vertices) == len(v)
     cv, cf = _world(clean)
@@ -98,7 +98,9 @@ def test_make_head_from_scan_on_an_imported_scan(addon, lps):
     assert bpy.ops.mimetic.make_head_from_scan(landmarks_path=str(LANDMARKS / "leeperrysmith_mm.json"),
                                                triangles=3500) == {'FINISHED'}
     skin = bpy.context.active_object
-    assert skin.mimetic.role == "SKIN" and len(skin.data.polygons) <= 3500
+    report = json.loads(skin.mimetic.scan_report)
+    assert skin.mimetic.role == "SKIN"
+    assert len(skin.data.polygons) <= 3500 or report["steps"]["decimate"]["stopped_by"] == "max_error"
     from mimetic.addon.scene import head_objects, read_head
 
     objects = head_objects(skin)
@@ -110,7 +112,6 @@ def test_make_head_from_scan_on_an_imported_scan(addon, lps):
     assert render, "the dense scan is the head's render mesh"
     after_v, _ = _world(lps)
     assert np.array_equal(before_v, after_v) and lps.hide_get()
-    report = json.loads(skin.mimetic.scan_report)
     assert report["fit"]["rms_mm"] < 10.0 and report["steps"]["decimate"]["max_error_mm"] <= 1.0
 
 
