@@ -17,7 +17,7 @@ samples), each assigned to the current face nearest to it: a collapse re-measure
 changes against the new local faces only, which over-estimates the true distance (the nearest face could be
 elsewhere), so the check errs on the safe side. After the collapses, edge flips that raise the minimum angle run
 under the same checks. The result is then verified on dense area-uniform samples (core.geometry.surface_error), and
-rerun with a tighter internal bound when a point between the tracked ones is found beyond the bound.
+rerun, tracking the dense points too, when one between the tracked ones is found beyond the bound.
 """
 
 import math
@@ -36,10 +36,10 @@ from .surface_error import distance_to_surface, sample_surface
 # between the tracked ones.
 _BOUND_MARGIN = 0.92
 # Tracked area samples per mm^2 on top of the original vertices: the vertices of a scan are already
-# far denser than the decimated mesh, the samples (2 mm apart) cover long thin triangles of the original.
-_TRACK_PER_MM2 = 0.25
-# Verification failures are rerun at most this many times, each with the internal bound shrunk by the overshoot.
-_MAX_RETRIES = 3
+# far denser than the decimated mesh, the samples (1.4 mm apart) cover long thin triangles of the original.
+_TRACK_PER_MM2 = 0.5
+# Verification failures are rerun at most this many times (the last one tracks every verification point).
+_MAX_RETRIES = 2
 # Boundary constraint planes weigh this much per squared metre of boundary edge (G&H §6.1 use a large penalty; the
 # plane quadrics weigh their face's area, so this keeps boundaries about ten times stiffer than the surface).
 _BOUNDARY_WEIGHT = 10.0
@@ -941,7 +941,6 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, *, triangles: int | None =
         raise MimeticError("decimate: symmetric decimation (symmetry_plane_x) is not supported yet")
     v, f, w = _checked_input(vertices, faces, weights)
     _kernel.compile()
-    start = time.perf_counter()
     target = 0 if triangles is None else int(triangles)
     bound_m = None if max_error_mm is None else max_error_mm * 1e-3 * _BOUND_MARGIN
     max_edge_m = None if max_edge_mm is None else max_edge_mm * 1e-3
@@ -966,15 +965,13 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, *, triangles: int | None =
             verify_seconds += time.perf_counter() - t0
         if err is None or max_error_mm is None or err.max_mm <= max_error_mm or retries >= _MAX_RETRIES:
             break
-        # Dense points between the tracked ones ended up beyond the bound: track them too (and every dense point
-        # near the bound), and run again; later retries also tighten the internal bound.
+        # Dense points between the tracked ones ended up beyond the bound: track those near it too and run again;
+        # the last retry tracks every verification point, which makes the verification hold by construction.
         retries += 1
         assert bound_m is not None and dense is not None
-        near = err.distances > 0.9 * bound_m
+        near = err.distances > 0.8 * bound_m if retries < _MAX_RETRIES else np.ones(len(dense[0]), bool)
         points = np.concatenate([points, dense[0][near]])
         point_faces = np.concatenate([point_faces, dense[1][near]])
-        if retries > 1:
-            bound_m *= 0.97 * max_error_mm / err.max_mm
     report: dict[str, Any] = {"input_triangles": int(len(f)), "input_vertices": int(len(np.unique(f)))}
     report.update(quality_report(out_v, out_f))
     report.update(stopped_by=stopped_by, seconds=seconds, verify_seconds=verify_seconds, retries=retries,
@@ -986,11 +983,10 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, *, triangles: int | None =
         report.update(max_error_mm=float("nan"), mean_error_mm=float("nan"), rms_error_mm=float("nan"))
     if err is not None and max_error_mm is not None and err.max_mm > max_error_mm:
         raise MimeticError(f"decimate: could not keep the error within {max_error_mm} mm (verified "
-                           f"{err.max_mm:.3f} mm after {retries} tighter reruns)")
+                           f"{err.max_mm:.3f} mm after {retries} reruns)")
     if retries:
         report["note"] = (f"the first run's verified error exceeded {max_error_mm} mm between the tracked points; "
-                          f"rerun {retries} time(s) tracking the dense points that were too far"
-                          + (f" and with a tighter internal bound ({report['internal_bound_mm']:.3f} mm)"
-                             if retries > 1 else ""))
+                          + ("rerun tracking the dense points near the bound" if retries == 1 else
+                             "rerun tracking the dense points near the bound, then all of them"))
     return Decimation(out_v, out_f, report)
 
