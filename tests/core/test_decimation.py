@@ -61,19 +61,19 @@ def _brute_distance(points, v, f):
     tri = v[f]
     for s in range(0, len(points), 500):
         p = points[s:s + 500, None, :]
-        a, b, c = tri[None, :, 0], tri[None, :, 1], tri[None, :, 2]
+        shape = (len(p), len(f), 3)
+        a, b, c = (np.broadcast_to(tri[None, :, k], shape) for k in range(3))
+        pp = np.broadcast_to(p, shape)
         n = np.cross(b - a, c - a)
-        nn = np.einsum("qtk,qtk->qt", np.broadcast_to(n, (len(p),) + n.shape[1:]), np.broadcast_to(n, (len(p),) + n.shape[1:]))
-        w = p - a
+        nn = np.einsum("qtk,qtk->qt", n, n)
+        w = pp - a
         # Barycentric coordinates of the projection from the sub-triangle areas.
-        u = np.einsum("qtk,qtk->qt", np.cross(w, c - a), np.broadcast_to(n, w.shape)) / nn
-        t = np.einsum("qtk,qtk->qt", np.cross(b - a, w), np.broadcast_to(n, w.shape)) / nn
+        u = np.einsum("qtk,qtk->qt", np.cross(w, c - a), n) / nn
+        t = np.einsum("qtk,qtk->qt", np.cross(b - a, w), n) / nn
         inside = (u >= 0) & (t >= 0) & (u + t <= 1)
-        plane = np.abs(np.einsum("qtk,qtk->qt", w, np.broadcast_to(n, w.shape))) / np.sqrt(nn)
-        bb, cc, aa = (np.broadcast_to(x, w.shape) for x in (b, c, a))
-        pp = np.broadcast_to(p, w.shape)
-        side = np.minimum(np.minimum(_segment_distance(pp, aa, bb), _segment_distance(pp, bb, cc)),
-                          _segment_distance(pp, cc, aa))
+        plane = np.abs(np.einsum("qtk,qtk->qt", w, n)) / np.sqrt(nn)
+        side = np.minimum(np.minimum(_segment_distance(pp, a, b), _segment_distance(pp, b, c)),
+                          _segment_distance(pp, c, a))
         out[s:s + 500] = np.where(inside, np.minimum(plane, side), side).min(axis=1)
     return out
 
@@ -153,10 +153,10 @@ def test_boundaries_kept_on_the_original_boundary():
     assert manifold_problems(r.faces, len(r.vertices)) == []
     # Every boundary vertex of the result lies on the original boundary polyline (within the bound).
     seg = _boundary_edges(f)
-    a, b = v[seg[:, 0]][None], v[seg[:, 1]][None]
     bv = r.vertices[np.unique(_boundary_edges(r.faces))]
-    d = _segment_distance(np.broadcast_to(bv[:, None], (len(bv), len(seg), 3)), np.broadcast_to(a, (len(bv),) + a.shape[1:]),
-                          np.broadcast_to(b, (len(bv),) + b.shape[1:])).min(axis=1)
+    shape = (len(bv), len(seg), 3)
+    a, b = (np.broadcast_to(v[seg[:, k]][None], shape) for k in range(2))
+    d = _segment_distance(np.broadcast_to(bv[:, None], shape), a, b).min(axis=1)
     assert d.max() * 1000 <= 0.5
     d = _brute_distance(_samples(v, f, 5000, seed=3), r.vertices, r.faces)
     assert d.max() * 1000 <= 0.5
