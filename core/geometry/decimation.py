@@ -28,7 +28,6 @@ import numpy as np
 
 from ..errors import MimeticError
 from ..jit import LazyKernels
-from .mesh import manifold_problems
 from .mesh_quality import quality_report
 from .surface_error import distance_to_surface, sample_surface
 
@@ -523,10 +522,7 @@ def _collapse_kernel(V, F, W, target_faces, bound2, max_edge2, min_angle, cos_li
     live = m
     stop = 2
     bound_rejections = 0
-    stats = np.zeros(8, np.int64)
     while size > 0:
-        stats[0] += 1
-        stats[1] = max(stats[1], size)
         if live <= target_faces:
             stop = 0
             break
@@ -538,8 +534,6 @@ def _collapse_kernel(V, F, W, target_faces, bound2, max_edge2, min_angle, cos_li
             continue
         nfa = _ring(a, vhead, cnext, fdead, ra)
         nfb = _ring(b, vhead, cnext, fdead, rb)
-        stats[2] += 1
-        stats[3] = max(stats[3], nfa)
         if nfa > _RING or nfb > _RING:
             continue
         ka = _neighbours(a, ra, nfa, F, na, sa)
@@ -720,7 +714,6 @@ def _collapse_kernel(V, F, W, target_faces, bound2, max_edge2, min_angle, cos_li
         for i in range(max(ka, 0)):
             w = nbv[i]
             if dirty[w]:
-                stats[4] += 1
                 dirty[w] = False
                 H, size = _push_ring(w, V, Q, bnd, W, F, vhead, cnext, fdead, stamp, H, size, kbuf, kbits, rb, na,
                                      sa)
@@ -855,6 +848,24 @@ def feature_weights(vertices: np.ndarray, points: np.ndarray, radius_m: float, g
     return w
 
 
+def _edge_problems(f, n):
+    """What stops the collapses from working on faces f (m, 3): repeated corners, edges on more than two faces,
+    neighbours that disagree on orientation. (core.geometry.mesh.manifold_problems also finds vertices where two fans
+    of faces meet, but in Python loops that take seconds on a scan; those are not looked for here.)"""
+    problems = []
+    if np.any((f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 0] == f[:, 2])):
+        problems.append("a face repeats a vertex")
+    directed = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    lo, hi = directed.min(axis=1), directed.max(axis=1)
+    _, counts = np.unique(lo * n + hi, return_counts=True)
+    if np.any(counts > 2):
+        problems.append(f"{int(np.sum(counts > 2))} edges shared by more than two faces")
+    _, dcounts = np.unique(directed[:, 0] * n + directed[:, 1], return_counts=True)
+    if np.any(dcounts > 1):
+        problems.append(f"{int(np.sum(dcounts > 1))} directed edges repeat (inconsistent orientation)")
+    return problems
+
+
 def _checked_input(vertices, faces, weights):
     v = np.ascontiguousarray(vertices, dtype=np.float64)
     f = np.asarray(faces)
@@ -867,10 +878,12 @@ def _checked_input(vertices, faces, weights):
         raise MimeticError("decimate: the mesh has no faces")
     if f.min() < 0 or f.max() >= len(v):
         raise MimeticError("decimate: a face refers to a vertex that does not exist")
+    if len(v) >= 1 << 26:
+        raise MimeticError(f"decimate: {len(v)} vertices is more than the {1 << 26} this decimator indexes")
     if not np.isfinite(v[np.unique(f)]).all():
         raise MimeticError(f"decimate: {int((~np.isfinite(v)).any(axis=1).sum())} vertices are not finite (NaN "
                            f"or infinite coordinates)")
-    problems = [p for p in manifold_problems(f, len(v)) if "belong to no face" not in p]
+    problems = _edge_problems(f, len(v))
     if problems:
         raise MimeticError(f"decimate: the mesh is not a manifold ({'; '.join(problems)}); clean it up first "
                            f"(merge vertices, remove degenerate faces, repair non-manifold edges)")
@@ -894,13 +907,16 @@ def _run(v, f, w, target, bound_m, max_edge_m, min_angle_deg, max_normal_deg, po
     max_edge2 = -1.0 if max_edge_m is None else max_edge_m * max_edge_m
     min_angle = -1.0 if min_angle_deg is None else math.radians(min_angle_deg)
     cos_limit = -2.0 if max_normal_deg is None else math.cos(math.radians(max_normal_deg))
-    fdead, vdead, _, stop, phead, ptail, pnext, emax, rejected, _ = _collapse_kernel(
+    fdead, _, _, stop, phead, ptail, pnext, emax, rejected, _ = _collapse_kernel(
         V, F, W, int(target), bound2, max_edge2, min_angle, cos_limit, points, point_faces, _BOUNDARY_WEIGHT)
     cos_dihedral = math.cos(math.radians(_FLIP_DIHEDRAL_DEG if max_normal_deg is None
                                          else min(_FLIP_DIHEDRAL_DEG, max_normal_deg)))
-    flips = _flip_kernel(V, F, fdead, points, phead, ptail, pnext, emax, bound2, cos_limit, cos_dihedral,
-                         _FLIP_PASSES, _FLIP_GAIN)
-    faces = F[~fdead]
+    # Flips run on the live faces only (a few thousand, not the input's count); the point lists follow their faces.
+    alive = ~fdead
+    faces = np.ascontiguousarray(F[alive])
+    flips = _flip_kernel(V, faces, np.zeros(len(faces), np.bool_), points, np.ascontiguousarray(phead[alive]),
+                         np.ascontiguousarray(ptail[alive]), pnext, np.ascontiguousarray(emax[alive]), bound2,
+                         cos_limit, cos_dihedral, _FLIP_PASSES, _FLIP_GAIN)
     used = np.zeros(len(V), bool)
     used[faces.ravel()] = True
     remap = np.cumsum(used) - 1
@@ -919,12 +935,15 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, *, triangles: int | None =
     triangles: stop at this many triangles. max_error_mm: the largest distance, millimetres, from any point of the
     original surface to the result (a guarantee, verified on dense samples when verify). max_edge_mm: no new edge
     longer. min_angle_deg: no new triangle sharper, unless the one it replaces was sharper (None: no floor).
-    max_normal_change_deg: no face turns more in one collapse (None: only flips refused). weights: (n,) float64 >= 1
+    max_normal_change_deg: no face turns more in one collapse (None: only flips refused). weights: (n,) float64 > 0
     per vertex, multiplying the collapse cost (feature_weights). symmetry_plane_x: not supported yet (MimeticError).
-    verify: measure the result on dense area-uniform samples of the original (core.geometry.surface_error).
+    verify: measure the result on dense area-uniform samples of the original (core.geometry.surface_error); with
+    max_error_mm, a verification over the bound reruns the decimation tracking those samples too, so the bound holds
+    on them. Without verify the bound rests on the tracked points (vertices and coarse samples) alone.
     Returns Decimation(vertices (k, 3) float64 metres, faces (t, 3) int32, report dict: triangles, vertices,
-    input_triangles, max/rms/mean_error_mm (of the verification, or of the tracked points without it), stopped_by,
-    seconds, verify_seconds, retries, and core.geometry.mesh_quality.quality_report's fields).
+    input_triangles, max/rms/mean/p99_error_mm (of the verification; nan without it), stopped_by ("triangles",
+    "max_error" or "no_valid_collapse"), seconds (the decimation runs), verify_seconds, retries, flips,
+    tracked_points, and core.geometry.mesh_quality.quality_report's fields).
     """
     if triangles is None and max_error_mm is None:
         raise MimeticError("decimate: give a target triangle count, a max error in mm, or both")
@@ -975,7 +994,7 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, *, triangles: int | None =
     report: dict[str, Any] = {"input_triangles": int(len(f)), "input_vertices": int(len(np.unique(f)))}
     report.update(quality_report(out_v, out_f))
     report.update(stopped_by=stopped_by, seconds=seconds, verify_seconds=verify_seconds, retries=retries,
-                  flips=flips, bound_rejections=rejected, verified=err is not None,
+                  flips=flips, bound_rejections=rejected, verified=err is not None, tracked_points=int(len(points)),
                   internal_bound_mm=None if bound_m is None else bound_m * 1e3)
     if err is not None:
         report.update(err.as_dict())
