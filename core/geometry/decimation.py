@@ -17,7 +17,7 @@ samples), each assigned to the current face nearest to it: a collapse re-measure
 changes against the new local faces only, which over-estimates the true distance (the nearest face could be
 elsewhere), so the check errs on the safe side. After the collapses, edge flips that raise the minimum angle run
 under the same checks. The result is then verified on dense area-uniform samples (core.geometry.surface_error), and
-rerun with a tighter internal bound when a point between the tracked ones is found beyond the bound.
+rerun, tracking the dense points too, when one between the tracked ones is found beyond the bound.
 """
 
 import math
@@ -28,7 +28,6 @@ import numpy as np
 
 from ..errors import MimeticError
 from ..jit import LazyKernels
-from .mesh import manifold_problems
 from .mesh_quality import quality_report
 from .surface_error import distance_to_surface, sample_surface
 
@@ -36,10 +35,10 @@ from .surface_error import distance_to_surface, sample_surface
 # between the tracked ones.
 _BOUND_MARGIN = 0.92
 # Tracked area samples per mm^2 on top of the original vertices: the vertices of a scan are already
-# far denser than the decimated mesh, the samples (2 mm apart) cover long thin triangles of the original.
-_TRACK_PER_MM2 = 0.25
-# Verification failures are rerun at most this many times, each with the internal bound shrunk by the overshoot.
-_MAX_RETRIES = 3
+# far denser than the decimated mesh, the samples (1.4 mm apart) cover long thin triangles of the original.
+_TRACK_PER_MM2 = 0.5
+# Verification failures are rerun at most this many times (the last one tracks every verification point).
+_MAX_RETRIES = 2
 # Boundary constraint planes weigh this much per squared metre of boundary edge (G&H §6.1 use a large penalty; the
 # plane quadrics weigh their face's area, so this keeps boundaries about ten times stiffer than the surface).
 _BOUNDARY_WEIGHT = 10.0
@@ -523,10 +522,7 @@ def _collapse_kernel(V, F, W, target_faces, bound2, max_edge2, min_angle, cos_li
     live = m
     stop = 2
     bound_rejections = 0
-    stats = np.zeros(8, np.int64)
     while size > 0:
-        stats[0] += 1
-        stats[1] = max(stats[1], size)
         if live <= target_faces:
             stop = 0
             break
@@ -538,8 +534,6 @@ def _collapse_kernel(V, F, W, target_faces, bound2, max_edge2, min_angle, cos_li
             continue
         nfa = _ring(a, vhead, cnext, fdead, ra)
         nfb = _ring(b, vhead, cnext, fdead, rb)
-        stats[2] += 1
-        stats[3] = max(stats[3], nfa)
         if nfa > _RING or nfb > _RING:
             continue
         ka = _neighbours(a, ra, nfa, F, na, sa)
@@ -720,7 +714,6 @@ def _collapse_kernel(V, F, W, target_faces, bound2, max_edge2, min_angle, cos_li
         for i in range(max(ka, 0)):
             w = nbv[i]
             if dirty[w]:
-                stats[4] += 1
                 dirty[w] = False
                 H, size = _push_ring(w, V, Q, bnd, W, F, vhead, cnext, fdead, stamp, H, size, kbuf, kbits, rb, na,
                                      sa)
@@ -855,6 +848,24 @@ def feature_weights(vertices: np.ndarray, points: np.ndarray, radius_m: float, g
     return w
 
 
+def _edge_problems(f, n):
+    """What stops the collapses from working on faces f (m, 3): repeated corners, edges on more than two faces,
+    neighbours that disagree on orientation. (core.geometry.mesh.manifold_problems also finds vertices where two fans
+    of faces meet, but in Python loops that take seconds on a scan; those are not looked for here.)"""
+    problems = []
+    if np.any((f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 0] == f[:, 2])):
+        problems.append("a face repeats a vertex")
+    directed = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    lo, hi = directed.min(axis=1), directed.max(axis=1)
+    _, counts = np.unique(lo * n + hi, return_counts=True)
+    if np.any(counts > 2):
+        problems.append(f"{int(np.sum(counts > 2))} edges shared by more than two faces")
+    _, dcounts = np.unique(directed[:, 0] * n + directed[:, 1], return_counts=True)
+    if np.any(dcounts > 1):
+        problems.append(f"{int(np.sum(dcounts > 1))} directed edges repeat (inconsistent orientation)")
+    return problems
+
+
 def _checked_input(vertices, faces, weights):
     v = np.ascontiguousarray(vertices, dtype=np.float64)
     f = np.asarray(faces)
@@ -867,10 +878,12 @@ def _checked_input(vertices, faces, weights):
         raise MimeticError("decimate: the mesh has no faces")
     if f.min() < 0 or f.max() >= len(v):
         raise MimeticError("decimate: a face refers to a vertex that does not exist")
+    if len(v) >= 1 << 26:
+        raise MimeticError(f"decimate: {len(v)} vertices is more than the {1 << 26} this decimator indexes")
     if not np.isfinite(v[np.unique(f)]).all():
         raise MimeticError(f"decimate: {int((~np.isfinite(v)).any(axis=1).sum())} vertices are not finite (NaN "
                            f"or infinite coordinates)")
-    problems = [p for p in manifold_problems(f, len(v)) if "belong to no face" not in p]
+    problems = _edge_problems(f, len(v))
     if problems:
         raise MimeticError(f"decimate: the mesh is not a manifold ({'; '.join(problems)}); clean it up first "
                            f"(merge vertices, remove degenerate faces, repair non-manifold edges)")
@@ -894,13 +907,16 @@ def _run(v, f, w, target, bound_m, max_edge_m, min_angle_deg, max_normal_deg, po
     max_edge2 = -1.0 if max_edge_m is None else max_edge_m * max_edge_m
     min_angle = -1.0 if min_angle_deg is None else math.radians(min_angle_deg)
     cos_limit = -2.0 if max_normal_deg is None else math.cos(math.radians(max_normal_deg))
-    fdead, vdead, _, stop, phead, ptail, pnext, emax, rejected, _ = _collapse_kernel(
+    fdead, _, _, stop, phead, ptail, pnext, emax, rejected, _ = _collapse_kernel(
         V, F, W, int(target), bound2, max_edge2, min_angle, cos_limit, points, point_faces, _BOUNDARY_WEIGHT)
     cos_dihedral = math.cos(math.radians(_FLIP_DIHEDRAL_DEG if max_normal_deg is None
                                          else min(_FLIP_DIHEDRAL_DEG, max_normal_deg)))
-    flips = _flip_kernel(V, F, fdead, points, phead, ptail, pnext, emax, bound2, cos_limit, cos_dihedral,
-                         _FLIP_PASSES, _FLIP_GAIN)
-    faces = F[~fdead]
+    # Flips run on the live faces only (a few thousand, not the input's count); the point lists follow their faces.
+    alive = ~fdead
+    faces = np.ascontiguousarray(F[alive])
+    flips = _flip_kernel(V, faces, np.zeros(len(faces), np.bool_), points, np.ascontiguousarray(phead[alive]),
+                         np.ascontiguousarray(ptail[alive]), pnext, np.ascontiguousarray(emax[alive]), bound2,
+                         cos_limit, cos_dihedral, _FLIP_PASSES, _FLIP_GAIN)
     used = np.zeros(len(V), bool)
     used[faces.ravel()] = True
     remap = np.cumsum(used) - 1
@@ -919,12 +935,15 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, *, triangles: int | None =
     triangles: stop at this many triangles. max_error_mm: the largest distance, millimetres, from any point of the
     original surface to the result (a guarantee, verified on dense samples when verify). max_edge_mm: no new edge
     longer. min_angle_deg: no new triangle sharper, unless the one it replaces was sharper (None: no floor).
-    max_normal_change_deg: no face turns more in one collapse (None: only flips refused). weights: (n,) float64 >= 1
+    max_normal_change_deg: no face turns more in one collapse (None: only flips refused). weights: (n,) float64 > 0
     per vertex, multiplying the collapse cost (feature_weights). symmetry_plane_x: not supported yet (MimeticError).
-    verify: measure the result on dense area-uniform samples of the original (core.geometry.surface_error).
+    verify: measure the result on dense area-uniform samples of the original (core.geometry.surface_error); with
+    max_error_mm, a verification over the bound reruns the decimation tracking those samples too, so the bound holds
+    on them. Without verify the bound rests on the tracked points (vertices and coarse samples) alone.
     Returns Decimation(vertices (k, 3) float64 metres, faces (t, 3) int32, report dict: triangles, vertices,
-    input_triangles, max/rms/mean_error_mm (of the verification, or of the tracked points without it), stopped_by,
-    seconds, verify_seconds, retries, and core.geometry.mesh_quality.quality_report's fields).
+    input_triangles, max/rms/mean/p99_error_mm (of the verification; nan without it), stopped_by ("triangles",
+    "max_error" or "no_valid_collapse"), seconds (the decimation runs), verify_seconds, retries, flips,
+    tracked_points, and core.geometry.mesh_quality.quality_report's fields).
     """
     if triangles is None and max_error_mm is None:
         raise MimeticError("decimate: give a target triangle count, a max error in mm, or both")
@@ -941,7 +960,6 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, *, triangles: int | None =
         raise MimeticError("decimate: symmetric decimation (symmetry_plane_x) is not supported yet")
     v, f, w = _checked_input(vertices, faces, weights)
     _kernel.compile()
-    start = time.perf_counter()
     target = 0 if triangles is None else int(triangles)
     bound_m = None if max_error_mm is None else max_error_mm * 1e-3 * _BOUND_MARGIN
     max_edge_m = None if max_edge_mm is None else max_edge_mm * 1e-3
@@ -966,19 +984,17 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, *, triangles: int | None =
             verify_seconds += time.perf_counter() - t0
         if err is None or max_error_mm is None or err.max_mm <= max_error_mm or retries >= _MAX_RETRIES:
             break
-        # Dense points between the tracked ones ended up beyond the bound: track them too (and every dense point
-        # near the bound), and run again; later retries also tighten the internal bound.
+        # Dense points between the tracked ones ended up beyond the bound: track those near it too and run again;
+        # the last retry tracks every verification point, which makes the verification hold by construction.
         retries += 1
         assert bound_m is not None and dense is not None
-        near = err.distances > 0.9 * bound_m
+        near = err.distances > 0.8 * bound_m if retries < _MAX_RETRIES else np.ones(len(dense[0]), bool)
         points = np.concatenate([points, dense[0][near]])
         point_faces = np.concatenate([point_faces, dense[1][near]])
-        if retries > 1:
-            bound_m *= 0.97 * max_error_mm / err.max_mm
     report: dict[str, Any] = {"input_triangles": int(len(f)), "input_vertices": int(len(np.unique(f)))}
     report.update(quality_report(out_v, out_f))
     report.update(stopped_by=stopped_by, seconds=seconds, verify_seconds=verify_seconds, retries=retries,
-                  flips=flips, bound_rejections=rejected, verified=err is not None,
+                  flips=flips, bound_rejections=rejected, verified=err is not None, tracked_points=int(len(points)),
                   internal_bound_mm=None if bound_m is None else bound_m * 1e3)
     if err is not None:
         report.update(err.as_dict())
@@ -986,11 +1002,10 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, *, triangles: int | None =
         report.update(max_error_mm=float("nan"), mean_error_mm=float("nan"), rms_error_mm=float("nan"))
     if err is not None and max_error_mm is not None and err.max_mm > max_error_mm:
         raise MimeticError(f"decimate: could not keep the error within {max_error_mm} mm (verified "
-                           f"{err.max_mm:.3f} mm after {retries} tighter reruns)")
+                           f"{err.max_mm:.3f} mm after {retries} reruns)")
     if retries:
         report["note"] = (f"the first run's verified error exceeded {max_error_mm} mm between the tracked points; "
-                          f"rerun {retries} time(s) tracking the dense points that were too far"
-                          + (f" and with a tighter internal bound ({report['internal_bound_mm']:.3f} mm)"
-                             if retries > 1 else ""))
+                          + ("rerun tracking the dense points near the bound" if retries == 1 else
+                             "rerun tracking the dense points near the bound, then all of them"))
     return Decimation(out_v, out_f, report)
 
