@@ -43,10 +43,11 @@ CORNEA_BULGE = 0.0011                   # m, corneal apex beyond the eyeball sph
 EYE_CLEARANCE = 0.0005                  # m, flattened surface this far behind the eye's front
 # The bag as rings behind the lip line, in mouth half-widths (25 mm on an average adult): depth back, opening up or
 # down at the middle of the mouth, lateral scale. The first two rings are the inner lip surfaces rolling inward; the
-# pouch reaches ~17 mm back, past the incisors (about 8 mm behind the lip surface), ±9 mm high.
-_BAG_RINGS = ((0.06, 0.04, 1.0), (0.14, 0.10, 1.0), (0.26, 0.20, 0.99), (0.40, 0.30, 0.97), (0.54, 0.36, 0.93),
-              (0.64, 0.32, 0.86), (0.70, 0.20, 0.76))
-_BAG_CAP_DEPTH = 0.72
+# pouch reaches ~17 mm back, past the incisors (about 8 mm behind the lip surface), ±9 mm high. The rings draw in
+# from the corners at once: straight behind a corner lies the cheek's skin, curving back around the commissure.
+_BAG_RINGS = ((0.06, 0.015, 0.95), (0.14, 0.06, 0.92), (0.26, 0.20, 0.90), (0.40, 0.30, 0.88), (0.54, 0.36, 0.85),
+              (0.66, 0.32, 0.79), (0.76, 0.20, 0.71))
+_BAG_CAP_DEPTH = 0.86
 # Crease cost: an edge costs length * exp(-CREASE_GAIN * concavity), concavity in local edge lengths (clipped).
 CREASE_GAIN = 3.0
 # Landmark names each step needs.
@@ -291,7 +292,7 @@ def _bag(v, f, upper, lower, axes, half, scale):
     origin = 0.5 * (v[upper[0]] + v[upper[-1]])
     q = (base - origin) @ axes.T
     s = np.clip(q[:, 0] / half, -1.0, 1.0)
-    g = np.maximum(np.sqrt(1.0 - s ** 2), 0.15)
+    g = np.maximum(1.0 - s ** 2, 0.05)
     n0 = len(v)
     rings = [loop]
     pts = []
@@ -326,22 +327,19 @@ def _cut_mouth(v, f, lm, solid, lip_line, report):
     cut_length = float(np.sum(np.linalg.norm(np.diff(v[path], axis=0), axis=1)))
     v2, f2, lower = _split_along(v, f, path, axes[1])
     upper = path
-    scale, bag = 1.0, None
-    for _ in range(8):
-        bag = _bag(v2, f2, upper, lower, axes, half, scale)
-        outside = ~solid.inside(bag[0][:-1])
-        if not outside.any():
+    # Self-intersections are judged near the mouth only (the rest of the scan is not ours to judge).
+    local = np.nonzero(np.linalg.norm(v2[f2].mean(axis=1) - origin, axis=1) < 2.5 * half)[0]
+    scale = 1.0
+    while True:
+        pts, bag_faces, rings, sides = _bag(v2, f2, upper, lower, axes, half, scale)
+        outside = int((~solid.inside(pts)).sum())
+        v3 = np.concatenate([v2, pts])
+        f3 = np.concatenate([f2, bag_faces.astype(f2.dtype)])
+        pairs = self_intersections(v3, np.concatenate([f2[local], bag_faces]))
+        # A bag that pokes through the skin is made smaller, down to a third of its size.
+        if (outside == 0 and len(pairs) == 0) or scale < 0.35:
             break
         scale *= 0.8
-    assert bag is not None
-    pts, bag_faces, rings, sides = bag
-    outside = int((~solid.inside(pts)).sum())
-    v3 = np.concatenate([v2, pts])
-    f3 = np.concatenate([f2, bag_faces.astype(f2.dtype)])
-    # Self-intersections near the mouth only (the rest of the scan is not ours to judge).
-    near = np.linalg.norm(v3[f3].mean(axis=1) - origin, axis=1) < 2.5 * half
-    local = np.nonzero(near)[0]
-    pairs = self_intersections(v3, f3[local])
     report.update(action="cut", cut_length_mm=cut_length * 1000.0, cut_vertices=int(len(path)),
                   vertices_added=int(len(v3) - len(v)), bag_triangles=int(len(bag_faces)),
                   bag_depth_mm=float(_BAG_CAP_DEPTH * half * scale * 1000.0),
@@ -384,14 +382,15 @@ def _open_eye(v, f, side, lm, mode, report):
                            f"this mesh?")
     if mode == "flatten":
         # Along the view axis through each vertex, the eye's front (sphere plus corneal bulge) lies at depth
-        # c_b - sqrt(R'^2 - rho^2); past the sphere's silhouette, at its centre plane.
+        # c_b - sqrt(R'^2 - rho^2).
         back = axes[2]
         rel = v[region] - centre
         along = rel @ back
         rho2 = np.sum(rel ** 2, axis=1) - along ** 2
         r_front = radius + CORNEA_BULGE
+        # Only where the eye will be in front: past its silhouette (toward the canthi) the scan stays.
         target = -np.sqrt(np.maximum(r_front ** 2 - rho2, 0.0)) + EYE_CLEARANCE
-        shift = np.maximum(target - along, 0.0)
+        shift = np.where(rho2 < (r_front - EYE_CLEARANCE) ** 2, np.maximum(target - along, 0.0), 0.0)
         v = v.copy()
         idx = np.nonzero(region)[0]
         v[idx] += shift[:, None] * back
