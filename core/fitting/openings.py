@@ -193,7 +193,8 @@ def _lip_path(v, f, lm, axes, origin, half, lip_line):
         d = _distance_to_polyline(v, line)
         elen = float(np.median(np.linalg.norm(v[f[:, 0]] - v[f[:, 1]], axis=1)))
         band = (d <= max(0.06 * half, 3 * elen)) & (np.abs(q[:, 0]) <= 1.06 * half)
-        factor = 1.0 + d / max(elen, 1e-9)
+        # Off the artist's line an edge costs more, quadratically: the path keeps to the line, not to the crease.
+        factor = 1.0 + 4.0 * (d / max(elen, 1e-9)) ** 2
         corners = (line[0], line[-1]) if line[0] @ axes[0] < line[-1] @ axes[0] else (line[-1], line[0])
     else:
         c = np.clip(_concavity(v, f, start, nbr), -1.0, 1.0)

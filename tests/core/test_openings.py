@@ -270,16 +270,6 @@ def test_welded_eyes_removed_leave_openings(welded):
     assert len(v) == len(v0) - rep["eye_L"]["vertices_removed"] - rep["eye_R"]["vertices_removed"]
 
 
-def test_lip_line_given_by_the_artist(welded):
-    v0, f0, lm = welded
-    origin, axes, half = _mouth_axes(lm)
-    # A line 2 mm above the weld: the cut follows it, not the crease.
-    line = np.array([lm["lip_corner_R"], origin + 0.002 * axes[1] - 0.01 * axes[2], lm["lip_corner_L"]])
-    v, f, rep = prepare_openings(v0, f0, lm, eyes="keep", lip_line=line)
-    assert manifold_problems(f.astype(np.int64), len(v)) == []
-    assert rep["mouth"]["action"] == "cut"
-
-
 def test_no_bag_leaves_the_cut_as_a_boundary(welded):
     v0, f0, lm = welded
     v, f, rep = prepare_openings(v0, f0, lm, eyes="keep", mouth_bag=False)
@@ -394,6 +384,27 @@ def test_igea_eyes_flattened(igea):
         assert np.all(np.linalg.norm(v[:n][mv] - c, axis=1) < r + 0.0011)
         total += e["vertices_moved"]
     assert moved.sum() == total
+
+
+def test_igea_lip_line_given_by_the_artist(igea):
+    skin, lm, v1, _, rep1 = igea
+    found = np.array(rep1["mouth"]["upper_chain"])
+    # The artist's line: the found cut, raised 3 mm over its middle third. The new cut leaves the crease there.
+    line = v1[found].copy()
+    origin, axes, half = _mouth_axes(lm)
+    middle = np.abs((line - origin) @ axes[0]) < half / 3
+    line[middle] += 0.003 * axes[1]
+    v, f, rep = prepare_openings(skin.vertices, skin.faces, lm, eyes="keep", lip_line=line)
+    assert rep["mouth"]["action"] == "cut"
+    path = v[np.array(rep["mouth"]["upper_chain"])]
+    # In the middle (away from the line's steps) the cut rises by most of the 3 mm; the raised line floats off the
+    # curved lip a little, so the cut on the surface cannot rise by all of it.
+    new_mid = np.abs((path - origin) @ axes[0]) < half / 6
+    old_mid = np.abs((v1[found] - origin) @ axes[0]) < half / 6
+    rise = ((path[new_mid] - origin) @ axes[1]).mean() - ((v1[found][old_mid] - origin) @ axes[1]).mean()
+    assert 0.0015 < rise < 0.0035
+    with pytest.raises(MimeticError, match="lip_line"):
+        prepare_openings(skin.vertices, skin.faces, lm, eyes="keep", lip_line=np.zeros((1, 3)))
 
 
 def test_lee_perry_smith_is_left_as_it_is(shared_data):
