@@ -291,9 +291,11 @@ def test_missing_landmarks_are_named(welded):
         prepare_openings(v, f, part, cut_mouth=False)
 
 
-@pytest.mark.parametrize("bad", ["empty", "nan", "index", "eyes"])
+@pytest.mark.parametrize("bad", ["empty", "nan", "index", "eyes", "landmark"])
 def test_bad_arrays(welded, bad):
     v, f, lm = welded
+    if bad == "landmark":
+        lm = {**lm, "lower_lip": np.array([0.0, np.nan, 0.0])}
     if bad == "empty":
         args = (np.zeros((0, 3)), np.zeros((0, 3), int))
     elif bad == "nan":
@@ -304,7 +306,7 @@ def test_bad_arrays(welded, bad):
         f2 = f.copy()
         f2[0, 0] = len(v)
         args = (v, f2) if bad == "index" else (v, f)
-    with pytest.raises(MimeticError, match="openings"):
+    with pytest.raises(MimeticError, match="lower_lip" if bad == "landmark" else "openings"):
         prepare_openings(*args, lm, eyes="sideways" if bad == "eyes" else "keep")
 
 
