@@ -20,6 +20,7 @@ import numpy as np
 
 from ..errors import MimeticError
 from ..geometry.barycentric import barycentric
+from ..geometry.cleanup import cut_faces
 from ..geometry.mesh import TriMesh, boundary_loops
 from ..geometry.sdf import ellipsoid, polyline_tube, rotation_xyz, round_cone, smax, smin, sphere
 from ..geometry.star_mesher import mesh_star_surface, relax, star_projection, symmetrize, trace_outermost, untangle
@@ -211,25 +212,6 @@ def mouth_slit() -> Slit:
     return Slit(-MOUTH_HALF_WIDTH, STOMION_Z, MOUTH_HALF_WIDTH, STOMION_Z, MOUTH_GAP, MOUTH_GAP)
 
 
-def _remove_faces(faces, remove):
-    """Drop faces, then faces that would leave pinched (bow-tie) boundary vertices or dangling ears, until clean."""
-    f = faces[~remove]
-    for _ in range(20):
-        directed = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
-        key = np.sort(directed, axis=1)
-        _, inv, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)
-        bnd = (cnt[inv.ravel()] == 1).reshape(3, -1).T          # (m, 3) boundary flags per face edge
-        starts = np.bincount(directed[cnt[inv.ravel()] == 1][:, 0], minlength=f.max() + 1)
-        pinched = np.nonzero(starts > 1)[0]
-        bad = bnd.sum(axis=1) >= 2
-        if len(pinched):
-            bad |= np.isin(f, pinched).any(axis=1)
-        if not bad.any():
-            return f
-        f = f[~bad]
-    raise MimeticError("generic head: the openings could not be cut cleanly (pinched boundary)")
-
-
 def _compact(vertices, faces):
     used = np.unique(faces)
     remap = -np.ones(len(vertices), np.int64)
@@ -298,7 +280,7 @@ def _mesh_and_cut(field, freq):
     remove = tri[:, :, 2].mean(axis=1) < NECK_CUT_Z
     for sl in slits.values():
         remove |= front & sl.crosses(tri[:, :, [0, 2]])
-    f = _remove_faces(f, remove)
+    f = cut_faces(f, remove, "generic head")
     v, f, used = _compact(v, f)
     assert partner is not None          # mirror_x=True: mesh_star_surface gave the partners
     remap = -np.ones(len(partner), np.int64)

@@ -26,9 +26,10 @@ from typing import Any
 
 import numpy as np
 
-from ..anatomy.generic_head import Slit, _remove_faces
+from ..anatomy.generic_head import Slit
 from ..anatomy.reference import EYE_RADIUS
 from ..errors import MimeticError
+from ..geometry.cleanup import cut_faces
 from ..geometry.intersection import self_intersections
 from ..geometry.mesh import boundary_loops, edges_with_counts, vertex_normals
 from ..geometry.proximity import build_bvh, cap_boundary_loops, winding_boundaries, winding_numbers
@@ -400,7 +401,7 @@ def _open_eye(v, f, side, lm, mode, report):
         return v, f
     remove = region[f].any(axis=1)
     try:
-        f2 = _remove_faces(f, remove)
+        f2 = cut_faces(f, remove, "eye opening")
     except MimeticError as exc:
         raise MimeticError(f"openings: the {side} eye opening could not be cut cleanly ({exc})") from exc
     used = np.zeros(len(v), bool)

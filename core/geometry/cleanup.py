@@ -434,3 +434,24 @@ def clean_mesh(vertices: np.ndarray, faces: np.ndarray, *, merge: bool = True, l
                   holes_filled=total("holes_filled"), holes_kept=total("holes_kept"),
                   vertices=len(v), faces=len(f), seconds=time.perf_counter() - t_all)
     return v, f, report
+
+
+def cut_faces(faces: np.ndarray, remove: np.ndarray, name: str = "mesh") -> np.ndarray:
+    """Faces (m, 3) int without those flagged in `remove` (m,) bool, and then without the faces that would leave
+    pinched (bow-tie) boundary vertices or dangling ears, until the cut's rim is clean. Returns the kept faces (k, 3).
+    Raises MimeticError naming `name` when no clean rim is reached."""
+    f = faces[~remove]
+    for _ in range(20):
+        directed = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+        key = np.sort(directed, axis=1)
+        _, inv, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+        bnd = (cnt[inv.ravel()] == 1).reshape(3, -1).T          # (m, 3) boundary flags per face edge
+        starts = np.bincount(directed[cnt[inv.ravel()] == 1][:, 0], minlength=f.max() + 1)
+        pinched = np.nonzero(starts > 1)[0]
+        bad = bnd.sum(axis=1) >= 2
+        if len(pinched):
+            bad |= np.isin(f, pinched).any(axis=1)
+        if not bad.any():
+            return f
+        f = f[~bad]
+    raise MimeticError(f"{name}: the openings could not be cut cleanly (pinched boundary)")

@@ -321,8 +321,8 @@ def test_no_lip_line_across_a_gap():
         "upper_lip": np.array([0.0, -0.1, 0.006]), "lower_lip": np.array([0.0, -0.1, -0.006])}.items()}
     c = v[f].mean(axis=1)
     gap = (np.abs(c[:, 0] - 0.01) < 0.002) & (c[:, 2] > -0.015) & (c[:, 1] < 0)
-    from mimetic.core.anatomy.generic_head import _remove_faces
-    f = _remove_faces(f, gap)
+    from mimetic.core.geometry.cleanup import cut_faces
+    f = cut_faces(f, gap)
     used = np.unique(f)
     remap = np.full(len(v), -1)
     remap[used] = np.arange(len(used))
