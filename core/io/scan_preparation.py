@@ -73,6 +73,21 @@ class PreparedScan:
         return self.cage is not self.dense
 
 
+# Lists longer than this in a step's report (vertex index chains, per-face data) are replaced by their length, so a
+# report stays readable and small enough for an object's property and a CLI's JSON.
+_REPORT_LIST_MAX = 64
+
+
+def _compact(report):
+    if isinstance(report, dict):
+        return {k: _compact(v) for k, v in report.items()}
+    if isinstance(report, (list, tuple, np.ndarray)) and len(report) > _REPORT_LIST_MAX:
+        return f"{len(report)} items"
+    if isinstance(report, (list, tuple)):
+        return [_compact(v) for v in report]
+    return report
+
+
 def _counts(vertices, faces):
     return {"vertices": int(len(vertices)), "triangles": int(len(faces))}
 
@@ -99,7 +114,7 @@ def prepare_scan(mesh: TriMesh, landmarks: Mapping[str, np.ndarray] | None = Non
             v, f, rep = fn(v, f)
         except MimeticError as e:
             raise MimeticError(f"{mesh.name}: {name}: {e}") from None
-        steps[name] = {"before": before, "after": _counts(v, f), "seconds": time.perf_counter() - t, **rep}
+        steps[name] = {"before": before, "after": _counts(v, f), "seconds": time.perf_counter() - t, **_compact(rep)}
 
     if settings.clean:
         from ..geometry.cleanup import clean_mesh
