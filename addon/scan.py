@@ -7,7 +7,9 @@ normalised into the head frame (metres, +Z up, -Y forward) by core.io.scan.norma
 the head's size and axes from the mesh unless told. Results of Clean Up and Decimate are mapped back and written in
 the original object's own frame with its transform, so they sit exactly on it. Landmarks the steps need come from
 empties parented to the scan whose names are landmark names (`nose_tip`, `lip_corner_L`, …; a `.001` suffix is
-ignored), or from a JSON file in the fixture format with positions in the object's local coordinates.
+ignored), or from a JSON file in the fixture format with positions in the object's local coordinates. A curve named
+`lip_line` parented to the scan, drawn between the lips from corner to corner, is the line the mouth is cut along
+(else the crease between the lips is found).
 """
 
 import json
@@ -54,6 +56,22 @@ def read_scan_object(obj, context):
     return local @ W[:3, :3].T + W[:3, 3], tri.reshape(-1, 3).astype(np.int64)
 
 
+LIP_LINE = "lip_line"
+
+
+def lip_line_curve(obj):
+    """(k, 3) float64 world positions of the artist's lip line — a curve object named `lip_line` parented to `obj`,
+    drawn between the lips from corner to corner (its first spline's points) — or None."""
+    for child in obj.children:
+        if child.type == 'CURVE' and _SUFFIX.sub("", child.name) == LIP_LINE and child.data.splines:
+            spline = child.data.splines[0]
+            points = spline.bezier_points if spline.type == 'BEZIER' else spline.points
+            co = np.array([tuple(p.co)[:3] for p in points], float)
+            W = np.array(child.matrix_world, float)
+            return co @ W[:3, :3].T + W[:3, 3]
+    return None
+
+
 def landmark_empties(obj):
     """name -> (3,) float64 world position of the empties parented to `obj` named after landmarks."""
     out = {}
@@ -90,7 +108,8 @@ def read_landmark_file(path, obj):
 
 def scan_in_head_frame(obj, context, units="auto", up="auto", forward="auto", landmarks_path=""):
     """The scan object in the head frame: (TriMesh metres, landmarks name -> (3,) metres, world_to_head (4, 4),
-    normalise report). Landmarks: the JSON file when given, else the object's landmark empties."""
+    normalise report). Landmarks: the JSON file when given, else the object's landmark empties. The report's
+    lip_line is the artist's lip line curve (lip_line_curve) in the head frame, or None."""
     from ..core.io.scan import normalise_scan
 
     world, faces = read_scan_object(obj, context)
@@ -99,6 +118,8 @@ def scan_in_head_frame(obj, context, units="auto", up="auto", forward="auto", la
                                   landmarks=marks or None)
     T = np.asarray(report["file_to_head"], float)
     head_marks = {k: T[:3, :3] @ p + T[:3, 3] for k, p in marks.items()}
+    line = lip_line_curve(obj)
+    report["lip_line"] = None if line is None else line @ T[:3, :3].T + T[:3, 3]
     return mesh, head_marks, T, report
 
 

@@ -166,7 +166,7 @@ class MIMETIC_OT_make_head_from_scan(_ScanOperator):
                                + "; ".join(normalised["axes_doubts"]) + ") — set Up and Forward")
         settings = ScanSettings(clean=self.clean, denoise_mm=self.denoise_mm, openings=self.openings,
                                 eyes=self.eyes, decimate=self.decimate, triangles=self.triangles,
-                                max_error_mm=self.max_error_mm or None)
+                                max_error_mm=self.max_error_mm or None, lip_line=normalised.pop("lip_line"))
         prepared = prepare_scan(mesh, marks, settings)
         skin, fit = write_scan_head(context, prepared, marks, obj.name)
         place_like(skin, obj, context, prepared)

@@ -55,6 +55,7 @@ class ScanSettings:
     min_angle_deg: float | None = 20.0
     feature_weights: bool = True
     symmetric: bool = False
+    lip_line: np.ndarray | None = None
 
 
 @dataclass
@@ -136,7 +137,8 @@ def prepare_scan(mesh: TriMesh, landmarks: Mapping[str, np.ndarray] | None = Non
     if settings.openings:
         from ..fitting.openings import prepare_openings
 
-        step("openings", lambda v, f: prepare_openings(v, f, marks, eyes=settings.eyes))
+        step("openings", lambda v, f: prepare_openings(v, f, marks, eyes=settings.eyes,
+                                                             lip_line=settings.lip_line))
     dense = TriMesh(v, f, name=mesh.name)
     cage = dense
     if settings.decimate:

@@ -187,3 +187,24 @@ def test_bind_and_unbind_render_mesh_operators(addon):
     other.select_set(True)
     with pytest.raises(RuntimeError, match="select exactly one Mimetic head"):
         bpy.ops.mimetic.bind_render_mesh()
+
+
+def test_the_artists_lip_line_curve_is_read_in_world_space(addon):
+    bpy = addon
+    from mimetic.addon.scan import lip_line_curve
+
+    scan = bpy.data.objects.new("scan", bpy.data.meshes.new("scan"))
+    bpy.context.scene.collection.objects.link(scan)
+    assert lip_line_curve(scan) is None
+    cu = bpy.data.curves.new("lip_line", 'CURVE')
+    spline = cu.splines.new('POLY')
+    spline.points.add(2)
+    pts = np.array([[-0.02, -0.09, 0.0], [0.0, -0.095, 0.001], [0.02, -0.09, 0.0]])
+    for p, q in zip(spline.points, pts):
+        p.co = (*q, 1.0)
+    line = bpy.data.objects.new("lip_line.001", cu)
+    bpy.context.scene.collection.objects.link(line)
+    line.parent = scan
+    line.location = (0.0, 0.0, 0.5)
+    bpy.context.view_layer.update()
+    assert np.allclose(lip_line_curve(scan), pts + [0.0, 0.0, 0.5], atol=1e-7)
