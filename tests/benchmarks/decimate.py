@@ -55,7 +55,10 @@ TOOLS = ("mimetic", "mimetic+features", "blender", "fast")
 # Eye and lip corners: the points the eye/mouth density is measured around (and Mimetic's weight field centred on).
 FEATURES = ("eye_inner_L", "eye_inner_R", "eye_outer_L", "eye_outer_R", "lip_corner_L", "lip_corner_R")
 FEATURE_RADIUS_M = 0.02         # quality_report's own default radius, so the weights cover what is measured
-FEATURE_GAIN = 4.0              # weight at a feature point over the rest (the density a weight of 4 asks is ~2x)
+FEATURE_GAIN = 4.0              # Mimetic's collapse cost multiplied by this at a feature point, by 1 beyond the radius
+# "The rest of the face" (issue 11): triangles within this distance of the feature points' centroid (between the
+# eyes and the mouth, on the nose), so the back of the head and the neck do not count as the rest.
+FACE_RADIUS_M = 0.09
 BOUND_MM = 0.9                  # the --max-error-mm run: Igea's target error
 ANCHOR_SCALE = 1000.0           # metres -> millimetres for the anchors (see the module docstring)
 
@@ -229,19 +232,24 @@ def available(tools):
 # --- the measures -----------------------------------------------------------------------------------------------------
 
 def measure(scan, result):
-    """The figures every tool is judged by: error on the scan's samples, triangle quality, density at the features."""
-    from mimetic.core.geometry.mesh_quality import quality_report
+    """The figures every tool is judged by: error on the scan's samples, triangle quality, density at the features
+    over the rest of the head (feature_density_ratio) and over the rest of the face (face_feature_density_ratio)."""
+    from mimetic.core.geometry.mesh_quality import quality_report, region_density
     from mimetic.core.geometry.surface_error import distance_to_surface
 
     err = distance_to_surface(scan.samples, result.vertices, result.faces)
     q = quality_report(result.vertices, result.faces, feature_points=list(scan.features),
                        feature_radius=FEATURE_RADIUS_M)
+    centre = scan.features.mean(axis=0)
+    face = np.linalg.norm(result.vertices[result.faces].mean(axis=1) - centre, axis=1) <= FACE_RADIUS_M
     return {"triangles": q["triangles"], "vertices": q["vertices"], "max_error_mm": err.max_mm,
             "rms_error_mm": err.rms_mm, "mean_error_mm": err.mean_mm, "p99_error_mm": err.p99_mm,
             "min_angle_deg": q["min_angle_deg"], "min_angle_p5_deg": q["min_angle_p5_deg"],
             "longest_edge_mm": q["longest_edge_mm"], "mean_edge_mm": q["mean_edge_mm"],
             "longest_over_mean_edge": q["longest_over_mean_edge"],
-            "feature_density_ratio": q.get("feature_density_ratio", float("nan"))}
+            "feature_density_ratio": q.get("feature_density_ratio", float("nan")),
+            "face_feature_density_ratio": region_density(result.vertices, result.faces[face], scan.features,
+                                                         FEATURE_RADIUS_M)}
 
 
 def dominated(points, anchors):
@@ -253,29 +261,51 @@ def dominated(points, anchors):
 
 def timed_sizes(scan, sizes, tools, repeats):
     """Rows per (tool, size): the interleaved repeats' median seconds, their ratio to fast-simplification's, and the
-    figures of the last result (every tool here is deterministic: the triangle count is checked across repeats)."""
+    figures of the last result (every tool here is deterministic: the triangle count is checked across repeats).
+    A tool that fails (a MimeticError) at a size is reported with its message instead of figures."""
+    from mimetic.core.errors import MimeticError
+
     rows = []
     for size in sizes:
         times = {tool: [] for tool in tools}
-        last, counts, extra = {}, {tool: set() for tool in tools}, {tool: [] for tool in tools}
+        last, counts, extra, failed = {}, {tool: set() for tool in tools}, {tool: [] for tool in tools}, {}
         for _ in range(repeats):
             for tool in tools:
-                r = run_tool(tool, scan, size)
+                if tool in failed:
+                    continue
+                try:
+                    r = run_tool(tool, scan, size)
+                except MimeticError as e:
+                    failed[tool] = str(e)
+                    print(f"  {scan.name:13s} {size:5d} {tool:17s} failed: {e}", flush=True)
+                    continue
                 times[tool].append(r.seconds)
                 counts[tool].add(len(r.faces))
                 extra[tool].append(r.extra)
                 last[tool] = r
+        fast = np.array(times["fast"]) if "fast" in times and "fast" not in failed else None
         for tool in tools:
+            if tool in failed:
+                rows.append({"scan": scan.name, "tool": tool, "target_triangles": size,
+                             "input_triangles": len(scan.faces), "failed": failed[tool]})
+                continue
             t = np.array(times[tool])
             row = {"scan": scan.name, "tool": tool, "target_triangles": size, "input_triangles": len(scan.faces),
                    "seconds": float(np.median(t)), "seconds_repeats": t.tolist(),
                    "deterministic": len(counts[tool]) == 1, **measure(scan, last[tool])}
-            if "fast" in times:
-                row["ratio_to_fast"] = float(np.median(t / np.array(times["fast"])))
+            if fast is not None:
+                row["ratio_to_fast"] = float(np.median(t / fast))
             if tool == "blender":
                 row["blender_round_trip_s"] = float(np.median([e["blender_round_trip_s"] for e in extra[tool]]))
             if tool.startswith("mimetic"):
                 row["mimetic_report"] = last[tool].extra["mimetic_report"]
+                # decimate()'s own split: the collapses and flips, and the verification on dense samples.
+                own = np.array([e["mimetic_report"].get("seconds", np.nan) for e in extra[tool]])
+                row["mimetic_collapse_s"] = float(np.median(own))
+                row["mimetic_verify_s"] = float(np.median([e["mimetic_report"].get("verify_seconds", np.nan)
+                                                           for e in extra[tool]]))
+                if fast is not None:
+                    row["collapse_ratio_to_fast"] = float(np.median(own / fast))
             rows.append(row)
             print(f"  {scan.name:13s} {size:5d} {tool:17s} {row['seconds']:7.3f} s  max {row['max_error_mm']:.3f} mm"
                   f"  p5 angle {row['min_angle_p5_deg']:5.1f}  {row['triangles']} tris", flush=True)
@@ -284,9 +314,15 @@ def timed_sizes(scan, sizes, tools, repeats):
 
 def sweep(scan, size):
     """Mimetic's angle floor against error and shape at `size` (one timed run per setting)."""
+    from mimetic.core.errors import MimeticError
+
     rows = []
     for angle in SWEEP_ANGLES:
-        r = mimetic_decimate(scan, size, min_angle_deg=angle)
+        try:
+            r = mimetic_decimate(scan, size, min_angle_deg=angle)
+        except MimeticError as e:
+            print(f"  sweep min_angle_deg={angle:4.1f} failed: {e}", flush=True)
+            continue
         row = {"scan": scan.name, "tool": "mimetic", "min_angle_floor_deg": angle, "target_triangles": size,
                "seconds": r.seconds, **measure(scan, r), "label": f"{angle:g}"}
         rows.append(row)
@@ -298,9 +334,15 @@ def sweep(scan, size):
 def bounded(scan, bound_mm):
     """Mimetic stopped at the bound alone (no triangle count); checked on the verification samples and on a second,
     independent set."""
+    from mimetic.core.errors import MimeticError
     from mimetic.core.geometry.surface_error import distance_to_surface, sample_surface
 
-    r = mimetic_decimate(scan, None, max_error_mm=bound_mm)
+    try:
+        r = mimetic_decimate(scan, None, max_error_mm=bound_mm)
+    except MimeticError as e:
+        print(f"  {scan.name} --max-error-mm {bound_mm} failed: {e}", flush=True)
+        return {"scan": scan.name, "tool": "mimetic bound", "max_error_bound_mm": bound_mm,
+                "input_triangles": len(scan.faces), "failed": str(e)}
     row = {"scan": scan.name, "tool": "mimetic bound", "max_error_bound_mm": bound_mm, "target_triangles": None,
            "input_triangles": len(scan.faces), "seconds": r.seconds, **measure(scan, r),
            "mimetic_report": r.extra["mimetic_report"]}
@@ -314,10 +356,12 @@ def bounded(scan, bound_mm):
 # --- the targets ------------------------------------------------------------------------------------------------------
 
 def pick(rows, scan, tool, size):
-    return next((r for r in rows if r["scan"] == scan and r["tool"] == tool and r["target_triangles"] == size), None)
+    """The measured row of `tool` on `scan` at `size` triangles, or None."""
+    return next((r for r in rows if r["scan"] == scan and r["tool"] == tool and r["target_triangles"] == size
+                 and "failed" not in r), None)
 
 
-def targets(rows, sweep_rows, bound_rows):
+def targets(rows, sweep_rows, bound_rows, originals=()):
     """{name: {"pass", "value", "limit", "note"}}: issue 11's targets with the numbers they were judged on; a target
     that this run could not measure (a tool or scan left out) fails with the reason as its note."""
     out = {}
@@ -341,7 +385,9 @@ def targets(rows, sweep_rows, bound_rows):
           m is not None and m["longest_over_mean_edge"] <= 3.0)
     ratio = get(m, "ratio_to_fast") if fast is not None else None
     judge("igea 3.5k: time <= 2x fast-simplification's (median of per-repeat ratios)", ratio, 2.0,
-          ratio is not None and ratio <= 2.0)
+          ratio is not None and ratio <= 2.0,
+          "" if ratio is None else f"{m['seconds']:.3f} s against {fast['seconds']:.3f} s; without decimate()'s "
+                                   f"verification x{m.get('collapse_ratio_to_fast', float('nan')):.2f}")
     anchors = [dict(r, label=r["tool"]) for r in (fast, blender) if r is not None]
     if sweep_rows and anchors:
         beaten = dominated(sweep_rows, anchors)
@@ -353,14 +399,22 @@ def targets(rows, sweep_rows, bound_rows):
     lps = pick(rows, "leeperrysmith", "mimetic+features", TARGET_SIZE)
     judge("leeperrysmith 3.5k (features): max error <= 1.0 mm", get(lps, "max_error_mm"), 1.0,
           lps is not None and lps["max_error_mm"] <= 1.0)
-    judge("leeperrysmith 3.5k (features): eye/mouth density >= 2x the rest", get(lps, "feature_density_ratio"), 2.0,
-          lps is not None and lps["feature_density_ratio"] >= 2.0)
+    others = [(t, pick(rows, "leeperrysmith", t, TARGET_SIZE)) for t in ("mimetic", "blender", "fast")]
+    judge("leeperrysmith 3.5k (features): eye/mouth density >= 2x the rest of the face",
+          get(lps, "face_feature_density_ratio"), 2.0, lps is not None and lps["face_feature_density_ratio"] >= 2.0,
+          "; ".join([f"{t} {r['face_feature_density_ratio']:.2f}" for t, r in others if r is not None]
+                    + [f"the scan itself {r['face_feature_density_ratio']:.2f}" for r in originals
+                       if r["scan"] == "leeperrysmith"]))
+    done = [r for r in bound_rows if "failed" not in r]
     if bound_rows:
-        worst = max(r["max_error_mm"] - r["max_error_bound_mm"] for r in bound_rows)
-        judge(f"--max-error-mm {BOUND_MM}: never exceeded on the verification samples", worst, 0.0, worst <= 0.0,
-              ", ".join(f"{r['scan']} {r['max_error_mm']:.3f} mm at {r['triangles']} tris" for r in bound_rows))
+        worst = max((r["max_error_mm"] for r in done), default=None)
+        judge(f"--max-error-mm {BOUND_MM}: never exceeded on the verification samples", worst, BOUND_MM,
+              len(done) == len(bound_rows) and all(r["max_error_mm"] <= r["max_error_bound_mm"] for r in done),
+              "; ".join(f"{r['scan']} failed: {r['failed']}" if "failed" in r else
+                        f"{r['scan']} {r['max_error_mm']:.3f} mm at {r['triangles']} tris (other samples "
+                        f"{r['max_error_other_samples_mm']:.3f} mm)" for r in bound_rows))
     else:
-        judge(f"--max-error-mm {BOUND_MM}: never exceeded on the verification samples", None, 0.0, False)
+        judge(f"--max-error-mm {BOUND_MM}: never exceeded on the verification samples", None, BOUND_MM, False)
     return out
 
 
@@ -407,6 +461,7 @@ def plot(path, rows, sweep_rows):
         else:
             cv2.rectangle(img, (p[0] - 4, p[1] - 4), (p[0] + 4, p[1] + 4), c, 2)
 
+    rows = [r for r in rows if "failed" not in r]
     pts = [r for r in rows if r["seconds"] > 0 and r["max_error_mm"] > 0]
     if pts:
         X, Y = frame(80, 40, 520, 420, [r["seconds"] for r in pts], [r["max_error_mm"] for r in pts], True,
@@ -445,6 +500,8 @@ def plot(path, rows, sweep_rows):
 # --- the run ----------------------------------------------------------------------------------------------------------
 
 def main(args):
+    from mimetic.core.errors import MimeticError
+
     t_start = time.perf_counter()
     s = settings(args)
     report = {"machine": machine(), "settings": s}
@@ -454,6 +511,10 @@ def main(args):
     for tool, why in missing.items():
         print(f"  (skipping {tool}: {why})", flush=True)
     report["skipped_tools"] = missing
+    if "blender" in tools:
+        import bpy
+
+        bpy.ops.wm.read_homefile(use_empty=True)     # an empty scene: the depsgraph evaluates only the scan
     rows, sweep_rows, bound_rows, originals = [], [], [], []
     for key in s["scans"]:
         t = time.perf_counter()
@@ -469,9 +530,15 @@ def main(args):
         if "mimetic" in tools or "mimetic+features" in tools:
             if "first_call" not in report:
                 # The first call compiles the kernels (or loads them from numba's cache): timed apart, not a repeat.
-                first = mimetic_decimate(scan, s["sizes"][0])
-                report["first_call"] = {"scan": key, "target_triangles": s["sizes"][0], "seconds": first.seconds}
-                print(f"  Mimetic's first call (JIT compile or cache load) {first.seconds:.2f} s", flush=True)
+                t = time.perf_counter()
+                try:
+                    mimetic_decimate(scan, s["sizes"][0])
+                except MimeticError as e:
+                    print(f"  Mimetic's first call failed: {e}", flush=True)
+                report["first_call"] = {"scan": key, "target_triangles": s["sizes"][0],
+                                        "seconds": time.perf_counter() - t}
+                print(f"  Mimetic's first call (JIT compile or cache load) {report['first_call']['seconds']:.2f} s",
+                      flush=True)
         rows += timed_sizes(scan, s["sizes"], tools, s["repeats"])
         if "mimetic" in tools and s["sweep"] and key == "igea":
             sweep_rows = sweep(scan, TARGET_SIZE)
@@ -482,7 +549,9 @@ def main(args):
     cols = [("scan", 13, None), ("tool", 17, None), ("target_triangles", 6, "{:d}"), ("triangles", 6, "{:d}"),
             ("seconds", 8, "{:.3f}"), ("ratio_to_fast", 7, "{:.2f}"), ("blender_round_trip_s", 8, "{:.2f}"),
             ("max_error_mm", 8, "{:.3f}"), ("rms_error_mm", 8, "{:.4f}"), ("min_angle_p5_deg", 8, "{:.1f}"),
-            ("longest_over_mean_edge", 8, "{:.2f}"), ("feature_density_ratio", 8, "{:.2f}")]
+            ("longest_over_mean_edge", 8, "{:.2f}"), ("feature_density_ratio", 8, "{:.2f}"),
+            ("face_feature_density_ratio", 8, "{:.2f}"), ("mimetic_collapse_s", 8, "{:.3f}"),
+            ("mimetic_verify_s", 8, "{:.3f}")]
     print("\n" + table(originals + rows + bound_rows, cols,
                        f"decimation, seconds the median of {s['repeats']} interleaved repeats; max/RMS one-sided "
                        f"error on the original's samples (tool = target_triangles blank for the bound run)"))
@@ -493,7 +562,7 @@ def main(args):
                 ("max_error_mm", 8, "{:.3f}"), ("rms_error_mm", 8, "{:.4f}"), ("min_angle_p5_deg", 8, "{:.1f}"),
                 ("min_angle_deg", 8, "{:.1f}"), ("longest_over_mean_edge", 8, "{:.2f}")]
         print("\n" + table(sweep_rows, cols, "Mimetic's angle floor (min_angle_deg) at 3.5k on Igea, one run each"))
-    detail = targets(rows, sweep_rows, bound_rows)
+    detail = targets(rows, sweep_rows, bound_rows, originals)
     report["target_values"] = detail
     report["targets"] = {k: v["pass"] for k, v in detail.items()}
     print("\n" + table([{"target": k, "value": v["value"], "limit": v["limit"], "note": v["note"]}
