@@ -60,6 +60,9 @@ FEATURE_GAIN = 4.0              # Mimetic's collapse cost multiplied by this at 
 # eyes and the mouth, on the nose), so the back of the head and the neck do not count as the rest.
 FACE_RADIUS_M = 0.09
 BOUND_MM = 0.9                  # the --max-error-mm run: Igea's target error
+# A result "reaches" its target count within this fraction (fast-simplification stops a couple of triangles short);
+# a sweep setting that stops far from it (its angle floor refuses the collapses) is not a 3.5k result.
+REACHED = 0.01
 ANCHOR_SCALE = 1000.0           # metres -> millimetres for the anchors (see the module docstring)
 
 
@@ -252,6 +255,12 @@ def measure(scan, result):
                                                          FEATURE_RADIUS_M)}
 
 
+def reached(row):
+    """Whether `row` ended within REACHED of its target triangle count (True for a run without a count)."""
+    target = row.get("target_triangles")
+    return not target or abs(row["triangles"] - target) <= REACHED * target
+
+
 def dominated(points, anchors):
     """Pairs (anchor, point) where the anchor is both more accurate (smaller max_error_mm) and better shaped (larger
     min_angle_p5_deg) than the point. points, anchors: rows with those keys (and a label under "label")."""
@@ -388,11 +397,16 @@ def targets(rows, sweep_rows, bound_rows, originals=()):
           ratio is not None and ratio <= 2.0,
           "" if ratio is None else f"{m['seconds']:.3f} s against {fast['seconds']:.3f} s; without decimate()'s "
                                    f"verification x{m.get('collapse_ratio_to_fast', float('nan')):.2f}")
+    judge("igea 3.5k: reaches 3500 triangles (within 1%)", get(m, "triangles"), TARGET_SIZE,
+          m is not None and reached(m))
     anchors = [dict(r, label=r["tool"]) for r in (fast, blender) if r is not None]
-    if sweep_rows and anchors:
-        beaten = dominated(sweep_rows, anchors)
+    at_size = [r for r in sweep_rows if reached(r)]
+    if at_size and anchors:
+        beaten = dominated(at_size, anchors)
+        short = [f"min_angle_deg={r['label']} stopped at {r['triangles']} triangles (left out)"
+                 for r in sweep_rows if not reached(r)]
         judge("igea 3.5k: no anchor both more accurate and better shaped than a Mimetic sweep point", len(beaten), 0,
-              not beaten, "; ".join(f"{a} beats min_angle_deg={p}" for a, p in beaten))
+              not beaten, "; ".join([f"{a} beats min_angle_deg={p}" for a, p in beaten] + short))
     else:
         judge("igea 3.5k: no anchor both more accurate and better shaped than a Mimetic sweep point", None, 0, False,
               "needs the sweep and an anchor at 3.5k on Igea")
@@ -465,13 +479,12 @@ def plot(path, rows, sweep_rows):
     pts = [r for r in rows if r["seconds"] > 0 and r["max_error_mm"] > 0]
     if pts:
         X, Y = frame(80, 40, 520, 420, [r["seconds"] for r in pts], [r["max_error_mm"] for r in pts], True,
-                     "max error (mm) vs seconds, every tool and size (disc Igea, square Lee Perry-Smith)", "seconds")
+                     "max error (mm) vs seconds (disc Igea, square Lee Perry-Smith)", "seconds")
         for r in pts:
             p = (X(r["seconds"]), Y(r["max_error_mm"]))
             marker(p, r["tool"], r["scan"])
-            if r.get("target_triangles"):
-                cv2.putText(img, f"{r['target_triangles'] / 1000:g}k", (p[0] + 6, p[1] - 4), font, 0.33,
-                            COLOURS.get(r["tool"], (100, 100, 100)), 1)
+            label = f"{r['target_triangles'] / 1000:g}k" if r.get("target_triangles") else f"{r['triangles']}"
+            cv2.putText(img, label, (p[0] + 6, p[1] - 4), font, 0.33, COLOURS.get(r["tool"], (100, 100, 100)), 1)
         for k, (name, c) in enumerate(COLOURS.items()):
             cv2.putText(img, name, (90, 60 + 16 * k), font, 0.45, c, 1, cv2.LINE_AA)
     anchors = [r for r in rows if r["scan"] == "igea" and r["target_triangles"] == TARGET_SIZE]
@@ -479,17 +492,24 @@ def plot(path, rows, sweep_rows):
     if right:
         X, Y = frame(720, 40, 540, 420, [r["min_angle_p5_deg"] for r in right] + [20.0],
                      [r["max_error_mm"] for r in right] + [0.9], False,
-                     "Igea 3.5k: max error (mm) vs 5th-percentile minimum angle", "5th-percentile min angle (deg)")
+                     "Igea 3.5k: max error (mm) vs 5th-pct min angle (curve: Mimetic's angle floors)",
+                     "5th-percentile min angle (deg)")
         cv2.line(img, (X(20.0), 40), (X(20.0), 460), (170, 170, 170), 1)
         cv2.line(img, (720, Y(0.9)), (1260, Y(0.9)), (170, 170, 170), 1)
         cv2.putText(img, "target: right of 20 deg, below 0.9 mm", (730, 476 - 30), font, 0.4, (120, 120, 120), 1)
-        curve = [(X(r["min_angle_p5_deg"]), Y(r["max_error_mm"])) for r in sweep_rows]
+        # The sweep's curve joins the settings that reached the count; the others are hollow, with their count.
+        curve = [(X(r["min_angle_p5_deg"]), Y(r["max_error_mm"])) for r in sweep_rows if reached(r)]
         for a, b in zip(curve, curve[1:]):
             cv2.line(img, a, b, COLOURS["mimetic"], 2, cv2.LINE_AA)
-        for r, p in zip(sweep_rows, curve):
-            marker(p, "mimetic", "igea")
-            cv2.putText(img, f"floor {r['min_angle_floor_deg']:g}", (p[0] + 6, p[1] - 6), font, 0.35,
-                        COLOURS["mimetic"], 1)
+        for r in sweep_rows:
+            p = (X(r["min_angle_p5_deg"]), Y(r["max_error_mm"]))
+            label = f"floor {r['min_angle_floor_deg']:g}"
+            if reached(r):
+                marker(p, "mimetic", "igea")
+            else:
+                cv2.circle(img, p, 5, COLOURS["mimetic"], 1, cv2.LINE_AA)
+                label += f" ({r['triangles']} tris)"
+            cv2.putText(img, label, (p[0] + 6, p[1] - 6), font, 0.35, COLOURS["mimetic"], 1)
         for r in anchors:
             p = (X(r["min_angle_p5_deg"]), Y(r["max_error_mm"]))
             marker(p, r["tool"], "igea")
