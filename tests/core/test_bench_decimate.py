@@ -88,7 +88,8 @@ def test_dominated_pairs():
 
 
 def _row(scan, tool, **figures):
-    base = {"scan": scan, "tool": tool, "target_triangles": bench.TARGET_SIZE, "seconds": 1.0,
+    base = {"scan": scan, "tool": tool, "target_triangles": bench.TARGET_SIZE, "triangles": bench.TARGET_SIZE,
+            "seconds": 1.0,
             "max_error_mm": 1.0, "min_angle_p5_deg": 20.0, "longest_over_mean_edge": 2.0,
             "face_feature_density_ratio": 1.0}
     return dict(base, **figures)
@@ -102,6 +103,8 @@ def test_targets_judge_the_numbers_given():
             _row("leeperrysmith", "mimetic+features", max_error_mm=1.1, face_feature_density_ratio=2.5)]
     sweep = [dict(_row("igea", "mimetic", max_error_mm=e, min_angle_p5_deg=a), label=str(a))
              for e, a in ((0.8, 8.0), (0.85, 21.0), (1.3, 11.0))]
+    # A setting that stopped far short of the count is left out of the comparison (it would be beaten here).
+    sweep.append(dict(_row("igea", "mimetic", max_error_mm=2.0, min_angle_p5_deg=5.0, triangles=20000), label="30"))
     bound = [{"scan": "igea", "max_error_mm": 0.88, "max_error_bound_mm": 0.9, "triangles": 4000,
               "max_error_other_samples_mm": 0.9}]
     t = bench.targets(rows, sweep, bound)
@@ -112,7 +115,9 @@ def test_targets_judge_the_numbers_given():
     assert passed["igea 3.5k: time <= 2x fast-simplification's (median of per-repeat ratios)"]
     # Blender (1.2 mm, 12 deg) beats the sweep point (1.3 mm, 11 deg).
     key = "igea 3.5k: no anchor both more accurate and better shaped than a Mimetic sweep point"
-    assert not passed[key] and t[key]["value"] == 1 and "blender" in t[key]["note"]
+    assert not passed[key] and t[key]["value"] == 1 and "blender beats min_angle_deg=11.0" in t[key]["note"]
+    assert "min_angle_deg=30 stopped at 20000 triangles (left out)" in t[key]["note"]
+    assert passed["igea 3.5k: reaches 3500 triangles (within 1%)"]
     assert not passed["leeperrysmith 3.5k (features): max error <= 1.0 mm"]
     assert passed["leeperrysmith 3.5k (features): eye/mouth density >= 2x the rest of the face"]
     assert passed[f"--max-error-mm {bench.BOUND_MM}: never exceeded on the verification samples"]
