@@ -29,8 +29,9 @@ plot no anchor point both more accurate and better shaped than a point of Mimeti
 Perry-Smith (3.5k, with the feature weights) max <= 1.0 mm with eye/mouth density >= 2x the rest. A run with
 --max-error-mm E never exceeds E on the verification samples.
 
-Run directly to choose less (a short run): `python -m tests.benchmarks.decimate --sizes 3500 --scans igea
---repeats 3 [--tools mimetic,fast] [--no-sweep]`.
+A short run chooses less: `--sizes 3500 --scans igea --repeats 3 [--tools mimetic,fast] [--no-sweep] [--no-bound]`,
+given to the file run directly (`python -m tests.benchmarks.decimate ...`), or to `python -m mimetic bench decimate`
+where the CLI hands a benchmark the words it does not know itself as args.options.
 """
 
 import argparse
@@ -101,7 +102,10 @@ def options(argv=None):
 
 
 def settings(args):
-    """The run's choices: those of `args` where it has them (a direct run), else the full benchmark (the CLI)."""
+    """The run's choices: those of `args` where it has them (a direct run, or the CLI's args.options: the words
+    after `bench decimate` it did not know), else the full benchmark."""
+    if getattr(args, "options", None):
+        args = options(list(args.options))
     def listed(value, kind, known=None):
         out = [kind(s.strip()) for s in str(value).split(",") if s.strip()]
         bad = [s for s in out if known is not None and s not in known]
