@@ -464,7 +464,7 @@ def plot(path, rows, sweep_rows):
         for v in ticks:
             cv2.line(img, (X(v), y0 + ph), (X(v), y0 + ph + 5), (0, 0, 0), 1)
             cv2.putText(img, f"{v:g}", (X(v) - 12, y0 + ph + 20), font, 0.4, (0, 0, 0), 1)
-        for v in (0.1, 0.2, 0.3, 0.5, 0.7, 0.9, 1.0, 1.5, 2, 3, 5, 10):
+        for v in (0.1, 0.2, 0.3, 0.5, 0.7, 0.9, 1.0, 1.5, 2, 3, 5, 10, 20, 50, 100):
             if ly <= np.log10(v) <= hy:
                 cv2.line(img, (x0 - 5, Y(v)), (x0, Y(v)), (0, 0, 0), 1)
                 cv2.putText(img, f"{v:g}", (x0 - 35, Y(v) + 4), font, 0.4, (0, 0, 0), 1)
@@ -496,7 +496,7 @@ def plot(path, rows, sweep_rows):
     if right:
         X, Y = frame(720, 40, 540, 420, [r["min_angle_p5_deg"] for r in right] + [20.0],
                      [r["max_error_mm"] for r in right] + [0.9], False,
-                     "Igea 3.5k: max error (mm) vs 5th-pct min angle (curve: Mimetic's angle floors)",
+                     "Igea 3.5k: max error (mm) vs p5 min angle; curve: Mimetic's floors",
                      "5th-percentile min angle (deg)")
         cv2.line(img, (X(20.0), 40), (X(20.0), 460), (170, 170, 170), 1)
         cv2.line(img, (720, Y(0.9)), (1260, Y(0.9)), (170, 170, 170), 1)
