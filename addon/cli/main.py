@@ -496,7 +496,10 @@ def main(argv=None):
     parser = build_parser()
     try:
         try:
-            args = parser.parse_args(argv)
+            args, extra = parser.parse_known_args(argv)
+            if extra and getattr(args, "func", None) is not run_bench:
+                parser.error(f"unrecognized arguments: {' '.join(extra)}")
+            args.options = extra            # a benchmark's own options (`bench decimate --sizes 3500`)
         except SystemExit as e:  # --help (0); argparse's own exits
             return int(e.code or 0)
         return args.func(args)

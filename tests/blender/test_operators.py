@@ -123,6 +123,12 @@ class Recorder:
     def column(self, align=False):
         return self
 
+    def row(self, align=False):
+        return self
+
+    def box(self):
+        return self
+
 
 def draw_panel(active):
     layout = Recorder()
@@ -144,6 +150,26 @@ def test_panel_offers_add_without_a_head_and_shows_the_active_head():
     assert f"Skin: {len(skin.data.vertices)} vertices, {len(skin.data.polygons)} triangles" in text
     assert "Parts: 7 of 7" in text and "Eye colour: Brown" in text
     assert "Landmarks: 4 skin, " in " ".join(text)
+    assert "Render meshes: none (the skin is shown)" in text and ("operator", "mimetic.bind_render_mesh") in calls
     bpy.data.objects.remove(bpy.data.objects["ada_eye_L"])
     text = [t for kind, t in draw_panel(skin) if kind == "label"]
     assert "Parts: 6 of 7" in text and "Missing: Left Eye" in text
+
+
+def test_scan_panel_offers_the_scan_steps_on_a_plain_mesh():
+    me = bpy.data.meshes.new("scan")
+    me.from_pydata([(0, 0, 0), (1, 0, 0), (0, 1, 0)], [], [(0, 1, 2)])
+    obj = bpy.data.objects.new("scan", me)
+    bpy.context.scene.collection.objects.link(obj)
+    panel = bpy.types.MIMETIC_PT_scan
+    assert panel.poll(SimpleNamespace(active_object=obj))
+    layout = Recorder()
+    panel.draw(SimpleNamespace(layout=layout), SimpleNamespace(active_object=obj))
+    ops = [t for kind, t in layout.calls if kind == "operator"]
+    assert ops == ["mimetic.clean_scan", "mimetic.decimate_scan", "mimetic.make_head_from_scan"]
+    obj.mimetic.scan_report = ('{"steps": {"decimate": {"before": {"triangles": 9}, "after": {"triangles": 4}, '
+                               '"seconds": 0.5, "max_error_mm": 0.8, "rms_error_mm": 0.2}}}')
+    layout = Recorder()
+    panel.draw(SimpleNamespace(layout=layout), SimpleNamespace(active_object=obj))
+    labels = [t for kind, t in layout.calls if kind == "label"]
+    assert "Decimate: 9 → 4 triangles, 0.50 s" in labels and any("0.80 mm max" in t for t in labels)
