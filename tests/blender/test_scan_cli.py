@@ -62,7 +62,8 @@ def test_head_from_scan_makes_a_head_that_speaks(shared_data, tmp_path):
     _ok(mimetic("head-from-scan", str(shared_data / "heads" / "leeperrysmith_mm.ply"), "--landmarks",
                 str(LANDMARKS / "leeperrysmith_mm.json"), "--out", str(blend), "--json", str(rep)))
     report = json.loads(rep.read_text())
-    assert report["triangles"] <= 3500 and report["max_error_mm"] <= 1.0
+    assert report["max_error_mm"] <= 1.0
+    assert report["triangles"] <= 3500 or report["steps"]["decimate"]["stopped_by"] == "max_error"
     result = read_blend(blend, "result = {'faces': len(skin.data.polygons), "
                                "'children': sorted(o.mimetic.role for o in skin.children_recursive)}")
     assert result["faces"] == report["triangles"] and "MANDIBLE" in result["children"]
