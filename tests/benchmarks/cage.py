@@ -17,8 +17,7 @@ In Blender (bpy wheel), the Igea scan (268k triangles) on a 3.5k cage: what the 
 frame for it (deform, write through the position attribute, mesh update; target <= 4 ms) and the dense mesh's part of
 an exact bake of a 3 s line (90 shape keys).
 
-Cages come from core.geometry.decimation when it is there, else from Blender's Decimate modifier (collapse) through
-the bpy wheel (make_cage, which the tests share).
+Cages come from core.geometry.decimation, as Make Head from Scan builds them (make_cage, which the tests share).
 """
 
 import sys
@@ -45,41 +44,12 @@ REPEATS = 20
 
 
 def make_cage(vertices, faces, triangles):
-    """(vertices (n, 3) float64, faces (m, 3) int32, tool name): a decimated cage of the mesh with about `triangles`
-    triangles, from core.geometry.decimation when it exists, else Blender's Decimate modifier (collapse). Raises
-    ImportError when neither is available."""
-    try:
-        from mimetic.core.geometry.decimation import decimate
-    except ImportError:
-        decimate = None
-    if decimate is not None:
-        out = decimate(vertices, faces, triangles=triangles)
-        v, f = (out.vertices, out.faces) if hasattr(out, "vertices") else out[:2]
-        return np.asarray(v, np.float64), np.asarray(f, np.int32), "mimetic"
-    import bpy
+    """(vertices (n, 3) float64, faces (m, 3) int32, tool name): the cage Make Head from Scan builds, a
+    core.geometry.decimation cage of the mesh with `triangles` triangles."""
+    from mimetic.core.geometry.decimation import decimate
 
-    me = bpy.data.meshes.new("mimetic_cage_source")
-    obj = bpy.data.objects.new("mimetic_cage_source", me)
-    try:
-        me.from_pydata(np.asarray(vertices).tolist(), [], np.asarray(faces).tolist())
-        bpy.context.scene.collection.objects.link(obj)
-        mod = obj.modifiers.new("decimate", 'DECIMATE')
-        mod.decimate_type = 'COLLAPSE'
-        mod.ratio = triangles / len(faces)
-        mod.use_collapse_triangulate = True
-        evaluated = obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
-        m = evaluated.to_mesh()
-        co = np.empty(3 * len(m.vertices), np.float32)
-        m.vertices.foreach_get("co", co)
-        m.calc_loop_triangles()
-        tri = np.empty(3 * len(m.loop_triangles), np.int32)
-        m.loop_triangles.foreach_get("vertices", tri)
-        evaluated.to_mesh_clear()
-    finally:
-        bpy.data.objects.remove(obj)
-        bpy.data.meshes.remove(me)
-    # Blender keeps float32 positions: the cage's own, exactly as the bpy mesh holds them.
-    return co.reshape(-1, 3).astype(np.float64), tri.reshape(-1, 3), "blender"
+    out = decimate(vertices, faces, triangles=triangles)
+    return np.asarray(out.vertices, np.float64), np.asarray(out.faces, np.int32), "mimetic"
 
 
 def heads(cage_triangles):

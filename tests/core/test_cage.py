@@ -188,10 +188,7 @@ def lee_cage(shared_data):
     from tests.benchmarks.cage import make_cage
 
     skin, _ = load_scan(shared_data / "heads" / "leeperrysmith_mm.ply")
-    try:
-        cv, cf, _ = make_cage(skin.vertices, skin.faces, 3500)
-    except ImportError as e:
-        pytest.skip(f"no decimator to make a cage with (core.geometry.decimation or the bpy wheel): {e}")
+    cv, cf, _ = make_cage(skin.vertices, skin.faces, 3500)
     return skin, cv, cf
 
 
@@ -200,7 +197,11 @@ def test_the_scan_bound_to_its_decimated_cage_reproduces_its_rest(lee_cage):
     assert len(cf) < 0.3 * len(skin.faces)
     b = bind_to_cage(skin.vertices, cv, cf)
     assert rest_error(b, cv, cf, skin.vertices).max() < REST_TOL_M
-    # The scan lies within a millimetre or two of its cage: no vertex is bound far away.
-    assert np.abs(b.offset).max() < 0.005
+    # No vertex is bound far away: its offset along the smooth normal stays near its distance to the cage (brute
+    # force), which is the decimation's own error.
+    from tests.brute_force import point_triangle_distances
+
+    d = point_triangle_distances(skin.vertices, cv, cf)
+    assert np.abs(b.offset).max() < 3.0 * d.max() + 0.0005
     R, t = _rotation(7), np.array([0.01, 0.02, -0.03])
     np.testing.assert_allclose(deform(b, cv @ R.T + t, cf), skin.vertices @ R.T + t, atol=1e-12)
