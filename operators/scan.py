@@ -106,8 +106,6 @@ class MIMETIC_OT_decimate_scan(_ScanOperator):
                                description="Longest edge allowed (mm; 0: no cap)")
     min_angle_deg: FloatProperty(name="Min Angle", default=20.0, min=0.0, max=50.0,
                                  description="No collapse makes a triangle with a smaller angle (degrees)")
-    symmetric: BoolProperty(name="Symmetric", default=False,
-                            description="Collapse mirror pairs together (left/right symmetric result)")
 
     def run(self, context):
         from ..addon.scan import write_result_object
@@ -116,7 +114,7 @@ class MIMETIC_OT_decimate_scan(_ScanOperator):
         obj, mesh, marks, T, normalised = self._scan(context)
         settings = ScanSettings(clean=False, openings=False, decimate=True, triangles=self.triangles or None,
                                 max_error_mm=self.max_error_mm or None, max_edge_mm=self.max_edge_mm or None,
-                                min_angle_deg=self.min_angle_deg, symmetric=self.symmetric)
+                                min_angle_deg=self.min_angle_deg)
         if settings.triangles is None and settings.max_error_mm is None:
             self.report({'ERROR'}, "give a triangle count, an error bound or both")
             return {'CANCELLED'}

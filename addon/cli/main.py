@@ -174,7 +174,6 @@ def build_parser():
     dec.add_argument("--max-edge-mm", type=_nonnegative("--max-edge-mm"), metavar="L", help="longest edge, mm")
     dec.add_argument("--min-angle", type=_nonnegative("--min-angle"), default=20.0, metavar="DEG",
                      help="no collapse makes a triangle angle smaller than this (20)")
-    dec.add_argument("--symmetric", action="store_true", help="keep left/right symmetry")
     dec.set_defaults(func=run_scan_step, step="decimate")
     clean = sub.add_parser("clean", help="clean up a scan: duplicates, bad faces, holes, noise",
                            description="Clean up a scan: duplicate vertices merged, degenerate faces removed, the "

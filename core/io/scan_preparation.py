@@ -54,7 +54,6 @@ class ScanSettings:
     max_edge_mm: float | None = None
     min_angle_deg: float | None = 20.0
     feature_weights: bool = True
-    symmetric: bool = False
     lip_line: np.ndarray | None = None
 
 
@@ -152,8 +151,7 @@ def prepare_scan(mesh: TriMesh, landmarks: Mapping[str, np.ndarray] | None = Non
 
         def run(v, f):
             d = decimate(v, f, triangles=settings.triangles, max_error_mm=settings.max_error_mm,
-                         max_edge_mm=settings.max_edge_mm, min_angle_deg=settings.min_angle_deg, weights=weights,
-                         symmetry_plane_x=0.0 if settings.symmetric else None)
+                         max_edge_mm=settings.max_edge_mm, min_angle_deg=settings.min_angle_deg, weights=weights)
             return d.vertices, d.faces, dict(d.report)
 
         step("decimate", run)
