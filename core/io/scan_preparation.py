@@ -78,6 +78,10 @@ class PreparedScan:
 _REPORT_LIST_MAX = 64
 
 
+def _compact_report(report: dict[str, Any]) -> dict[str, Any]:
+    return {k: _compact(v) for k, v in report.items()}
+
+
 def _compact(report):
     if isinstance(report, dict):
         return {k: _compact(v) for k, v in report.items()}
@@ -114,7 +118,8 @@ def prepare_scan(mesh: TriMesh, landmarks: Mapping[str, np.ndarray] | None = Non
             v, f, rep = fn(v, f)
         except MimeticError as e:
             raise MimeticError(f"{mesh.name}: {name}: {e}") from None
-        steps[name] = {"before": before, "after": _counts(v, f), "seconds": time.perf_counter() - t, **_compact(rep)}
+        steps[name] = {"before": before, "after": _counts(v, f), "seconds": time.perf_counter() - t,
+                       **_compact_report(rep)}
 
     if settings.clean:
         from ..geometry.cleanup import clean_mesh
