@@ -13,11 +13,16 @@ A collapse is refused when it would flip or fold a face (normal change over a li
 angle floor (unless it is sharper already and gets better), make an edge longer than a cap, break the link condition
 (Dey et al. 1999: the result stays a 2-manifold) or, with a distance bound, move the surface away from the original
 by more than the bound. The bound is tracked on points of the original surface (its vertices plus coarse area
-samples), each assigned to the current face nearest to it: a collapse re-measures the points of the faces it
-changes against the new local faces only, which over-estimates the true distance (the nearest face could be
-elsewhere), so the check errs on the safe side. After the collapses, edge flips that raise the minimum angle run
-under the same checks. The result is then verified on dense area-uniform samples (core.geometry.surface_error), and
-rerun, tracking the dense points too, when one between the tracked ones is found beyond the bound.
+samples), each assigned to the current face nearest to it: a collapse re-measures the points of the faces it changes
+against the new local faces only, which over-estimates the true distance (the nearest face could be elsewhere), so
+the check errs on the safe side. After the collapses, edge flips that raise the minimum angle run under the same
+checks. Then a fitting step (Hoppe et al. 1993, "Mesh optimization", the E_dist term) moves the vertices toward the
+original: points of the original (vertices plus the coarse samples) are projected onto their nearest current faces
+and each vertex goes to the least-squares position of the points on its faces, with a tangential spring toward its
+neighbours' centroid that keeps the solve well posed and evens the triangles; a move passes the same fold, floor and
+bound checks, and the flips run once more. The result is then verified on dense area-uniform samples
+(core.geometry.surface_error), and rerun, tracking the dense points too, when one between the tracked ones is found
+beyond the bound.
 """
 
 import math
@@ -29,6 +34,7 @@ import numpy as np
 from ..errors import MimeticError
 from ..jit import LazyKernels
 from .mesh_quality import quality_report
+from .proximity import closest_points
 from .surface_error import distance_to_surface, sample_surface
 
 # The internal bound is this fraction of the asked one, leaving room for the dense verification samples that lie
@@ -52,6 +58,10 @@ _FLIP_GAIN = math.radians(0.5)
 # on top of the normal-change limit (without a distance bound this is what keeps flips from cutting corners).
 _FLIP_DIHEDRAL_DEG = 20.0
 _FLIP_PASSES = 4
+# The fitting step (Hoppe et al. 1993): projection / least-squares rounds, and the tangential spring's strength
+# against the data term (relative: 1 puts a vertex halfway between its data optimum and its neighbours' centroid).
+_FIT_ITERATIONS = 4
+_FIT_SPRING = 0.1
 # Relative area below which a triangle counts as degenerate (against the squared mean edge length).
 _DEGENERATE = 1e-10
 
@@ -822,6 +832,138 @@ def _flip_kernel(V, F, fdead, P, phead, ptail, pnext, emax, bound2, cos_limit, c
     return flips
 
 
+@_kernel
+def _fit_sweep(V, F, fixed, vstart, vfaces, pstart, porder, P, B, min_angle, cos_limit, spring, TP, phead, ptail,
+               pnext, emax, bound2):
+    """One Gauss-Seidel sweep of the fitting step (Hoppe et al. 1993, E_dist with the projections held): each free
+    vertex moves to the least-squares position of the fit points P (q, 3) on its faces, each at barycentric B (q, 3)
+    of its face (porder[pstart[f]:pstart[f + 1]] lists face f's points), plus a tangential spring of relative
+    strength `spring` toward its neighbours' centroid. A move is kept only when no face folds, turns past the
+    normal limit or gets sharper than the floor (unless already sharper), and, when bound2 >= 0, every tracked
+    point TP of its faces stays within the bound (the lists follow). Returns the vertices moved."""
+    nring_max = _RING
+    ring = np.empty(nring_max, np.int64)
+    nv = np.empty((nring_max, 3), np.int64)
+    npts = TP.shape[0]
+    track = npts > 0 and bound2 >= 0.0
+    scratch = np.empty(max(npts, 1), np.int64)
+    best = np.empty(max(npts, 1), np.int64)
+    bestd = np.empty(max(npts, 1))
+    moved = 0
+    for v in range(V.shape[0]):
+        if fixed[v]:
+            continue
+        nr = vstart[v + 1] - vstart[v]
+        if nr == 0 or nr > nring_max:
+            continue
+        A = 0.0
+        R0 = R1 = R2 = 0.0
+        nx = ny = nz = 0.0
+        cx = cy = cz = 0.0
+        for i in range(nr):
+            f = vfaces[vstart[v] + i]
+            ring[i] = f
+            nv[i, 0], nv[i, 1], nv[i, 2] = F[f, 0], F[f, 1], F[f, 2]
+            k = 0 if F[f, 0] == v else (1 if F[f, 1] == v else 2)
+            o1 = F[f, (k + 1) % 3]
+            o2 = F[f, (k + 2) % 3]
+            cx += V[o1, 0] + V[o2, 0]
+            cy += V[o1, 1] + V[o2, 1]
+            cz += V[o1, 2] + V[o2, 2]
+            x = _outer(_minus(_pt(V, o1), _pt(V, v)), _minus(_pt(V, o2), _pt(V, v)))
+            nx += x[0]
+            ny += x[1]
+            nz += x[2]
+            for s in range(pstart[f], pstart[f + 1]):
+                j = porder[s]
+                bk = B[j, k]
+                b1 = B[j, (k + 1) % 3]
+                b2 = B[j, (k + 2) % 3]
+                A += bk * bk
+                R0 += bk * (P[j, 0] - b1 * V[o1, 0] - b2 * V[o2, 0])
+                R1 += bk * (P[j, 1] - b1 * V[o1, 1] - b2 * V[o2, 1])
+                R2 += bk * (P[j, 2] - b1 * V[o1, 2] - b2 * V[o2, 2])
+        ln = math.sqrt(nx * nx + ny * ny + nz * nz)
+        if A <= 1e-6 or ln <= 0.0:
+            continue
+        n = (nx / ln, ny / ln, nz / ln)
+        cx /= 2 * nr
+        cy /= 2 * nr
+        cz /= 2 * nr
+        # Along the normal the data alone decide; across it the spring keeps the system well posed and the
+        # triangles even (a spring along the normal would shrink curved parts).
+        o = _pt(V, v)
+        dv = (R0 / A - o[0], R1 / A - o[1], R2 / A - o[2])
+        dc = (cx - o[0], cy - o[1], cz - o[2])
+        hn = _inner(dv, n)
+        cn = _inner(dc, n)
+        w = 1.0 / (1.0 + spring)
+        p = (o[0] + hn * n[0] + w * (dv[0] - hn * n[0]) + (1.0 - w) * (dc[0] - cn * n[0]),
+             o[1] + hn * n[1] + w * (dv[1] - hn * n[1]) + (1.0 - w) * (dc[1] - cn * n[1]),
+             o[2] + hn * n[2] + w * (dv[2] - hn * n[2]) + (1.0 - w) * (dc[2] - cn * n[2]))
+        ok = True
+        for i in range(nr):
+            f = ring[i]
+            q0 = p if nv[i, 0] == v else _pt(V, nv[i, 0])
+            q1 = p if nv[i, 1] == v else _pt(V, nv[i, 1])
+            q2 = p if nv[i, 2] == v else _pt(V, nv[i, 2])
+            o0, o1, o2 = _pt(V, nv[i, 0]), _pt(V, nv[i, 1]), _pt(V, nv[i, 2])
+            no = _outer(_minus(o1, o0), _minus(o2, o0))
+            e1 = _minus(q1, q0)
+            e2 = _minus(q2, q0)
+            nn = _outer(e1, e2)
+            lo = math.sqrt(_inner(no, no))
+            lnn = math.sqrt(_inner(nn, nn))
+            if lnn <= 1e-12 * (_inner(e1, e1) + _inner(e2, e2)):
+                ok = False
+                break
+            if lo > 0.0:
+                cosn = _inner(no, nn) / (lo * lnn)
+                if cosn < cos_limit or cosn <= 0.0:
+                    ok = False
+                    break
+            if min_angle > 0.0:
+                ang = _min_angle(q0, q1, q2)
+                if ang < min_angle and ang < _min_angle(o0, o1, o2):
+                    ok = False
+                    break
+        if not ok:
+            continue
+        if track:
+            npt = _points_fit(ring, nr, nr, nv, V, p, v, TP, phead, pnext, bound2, scratch, best, bestd)
+            if npt < 0:
+                continue
+            _reassign(ring, nr, ring, npt, scratch, best, bestd, phead, ptail, pnext, emax)
+        V[v, 0], V[v, 1], V[v, 2] = p
+        moved += 1
+    return moved
+
+
+@_kernel
+def _barycentrics(V, F, face, Q, B):
+    """Barycentric coordinates B (q, 3) of the points Q (q, 3), each on (or nearest to) its face face[i]."""
+    for i in range(Q.shape[0]):
+        f = face[i]
+        a = _pt(V, F[f, 0])
+        e0 = _minus(_pt(V, F[f, 1]), a)
+        e1 = _minus(_pt(V, F[f, 2]), a)
+        w = _minus(_pt(Q, i), a)
+        d00 = _inner(e0, e0)
+        d01 = _inner(e0, e1)
+        d11 = _inner(e1, e1)
+        den = d00 * d11 - d01 * d01
+        if den <= 0.0:
+            B[i, 0], B[i, 1], B[i, 2] = 1.0, 0.0, 0.0
+            continue
+        d20 = _inner(w, e0)
+        d21 = _inner(w, e1)
+        s = max((d11 * d20 - d01 * d21) / den, 0.0)
+        t = max((d00 * d21 - d01 * d20) / den, 0.0)
+        r = max(1.0 - s - t, 0.0)
+        tot = r + s + t
+        B[i, 0], B[i, 1], B[i, 2] = r / tot, s / tot, t / tot
+
+
 # --------------------------------------------------------------------------------------------------------------------
 # Public API.
 
@@ -898,8 +1040,45 @@ def _checked_input(vertices, faces, weights):
     return v, f, w
 
 
-def _run(v, f, w, target, bound_m, max_edge_m, min_angle_deg, max_normal_deg, points, point_faces):
-    """One decimation pass; returns (vertices, faces, stopped_by, flips, bound rejections)."""
+def _boundary_vertices(faces, n):
+    """(n,) bool: the vertices on an edge that only one of faces (m, 3) uses."""
+    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    key, counts = np.unique(e[:, 0] * n + e[:, 1], return_counts=True)
+    out = np.zeros(n, bool)
+    once = key[counts == 1]
+    out[once // n] = True
+    out[once % n] = True
+    return out
+
+
+def _fit(V, faces, fit_points, min_angle, cos_limit, tracked, bound2):
+    """The fitting step: alternate projecting fit_points (q, 3) metres onto their nearest faces of (V, faces) and
+    a least-squares sweep over the vertices (_fit_sweep), _FIT_ITERATIONS times. tracked: (points, phead, ptail,
+    pnext, emax) of the distance bound, kept up to date. Moves V in place; returns the vertex moves made."""
+    n, m = len(V), len(faces)
+    if len(fit_points) == 0 or m == 0:
+        return 0
+    flat = faces.ravel()
+    vfaces = np.argsort(flat, kind="stable") // 3
+    vstart = np.zeros(n + 1, np.int64)
+    np.cumsum(np.bincount(flat, minlength=n), out=vstart[1:])
+    fixed = _boundary_vertices(faces, n)
+    tp, phead, ptail, pnext, emax = tracked
+    B = np.empty((len(fit_points), 3))
+    moves = 0
+    for _ in range(_FIT_ITERATIONS):
+        closest, _, face = closest_points(V, faces, fit_points)
+        _barycentrics(V, faces, face, closest, B)
+        porder = np.argsort(face, kind="stable")
+        pstart = np.zeros(m + 1, np.int64)
+        np.cumsum(np.bincount(face, minlength=m), out=pstart[1:])
+        moves += int(_fit_sweep(V, faces, fixed, vstart, vfaces, pstart, porder, fit_points, B, min_angle,
+                                cos_limit, _FIT_SPRING, tp, phead, ptail, pnext, emax, bound2))
+    return moves
+
+
+def _run(v, f, w, target, bound_m, max_edge_m, min_angle_deg, max_normal_deg, points, point_faces, fit_points):
+    """One decimation pass; returns (vertices, faces, stopped_by, flips, bound rejections, fitting moves)."""
     V = v.copy()
     F = f.copy()
     W = w.copy()
@@ -911,23 +1090,29 @@ def _run(v, f, w, target, bound_m, max_edge_m, min_angle_deg, max_normal_deg, po
         V, F, W, int(target), bound2, max_edge2, min_angle, cos_limit, points, point_faces, _BOUNDARY_WEIGHT)
     cos_dihedral = math.cos(math.radians(_FLIP_DIHEDRAL_DEG if max_normal_deg is None
                                          else min(_FLIP_DIHEDRAL_DEG, max_normal_deg)))
-    # Flips run on the live faces only (a few thousand, not the input's count); the point lists follow their faces.
+    # Flips and fitting run on the live faces only (a few thousand, not the input's count); the point lists follow
+    # their faces.
     alive = ~fdead
     faces = np.ascontiguousarray(F[alive])
-    flips = _flip_kernel(V, faces, np.zeros(len(faces), np.bool_), points, np.ascontiguousarray(phead[alive]),
-                         np.ascontiguousarray(ptail[alive]), pnext, np.ascontiguousarray(emax[alive]), bound2,
-                         cos_limit, cos_dihedral, _FLIP_PASSES, _FLIP_GAIN)
+    tracked = (points, np.ascontiguousarray(phead[alive]), np.ascontiguousarray(ptail[alive]), pnext,
+               np.ascontiguousarray(emax[alive]))
+    no_dead = np.zeros(len(faces), np.bool_)
+    flips = _flip_kernel(V, faces, no_dead, *tracked, bound2, cos_limit, cos_dihedral, _FLIP_PASSES, _FLIP_GAIN)
+    moves = _fit(V, faces, fit_points, min_angle, cos_limit, tracked, bound2)
+    if moves:
+        flips += _flip_kernel(V, faces, no_dead, *tracked, bound2, cos_limit, cos_dihedral, _FLIP_PASSES,
+                              _FLIP_GAIN)
     used = np.zeros(len(V), bool)
     used[faces.ravel()] = True
     remap = np.cumsum(used) - 1
-    return V[used], remap[faces].astype(np.int32), _STOPPED[stop], int(flips), int(rejected)
+    return V[used], remap[faces].astype(np.int32), _STOPPED[stop], int(flips), int(rejected), moves
 
 
 def decimate(vertices: np.ndarray, faces: np.ndarray, *, triangles: int | None = None,
              max_error_mm: float | None = None, max_edge_mm: float | None = None,
              min_angle_deg: float | None = 20.0, max_normal_change_deg: float | None = 60.0,
              weights: np.ndarray | None = None, symmetry_plane_x: float | None = None,
-             verify: bool = True) -> Decimation:
+             verify: bool = True, fit: bool = True) -> Decimation:
     """Decimate a triangle mesh by quadric edge collapse (module docstring), to a triangle count, a distance bound,
     or whichever comes first.
 
@@ -939,7 +1124,8 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, *, triangles: int | None =
     per vertex, multiplying the collapse cost (feature_weights). symmetry_plane_x: not supported yet (MimeticError).
     verify: measure the result on dense area-uniform samples of the original (core.geometry.surface_error); with
     max_error_mm, a verification over the bound reruns the decimation tracking those samples too, so the bound holds
-    on them. Without verify the bound rests on the tracked points (vertices and coarse samples) alone.
+    on them. Without verify the bound rests on the tracked points (vertices and coarse samples) alone. fit: run
+    the fitting step after the collapses (module docstring); False leaves the vertices where the quadrics put them.
     Returns Decimation(vertices (k, 3) float64 metres, faces (t, 3) int32, report dict: triangles, vertices,
     input_triangles, max/rms/mean/p99_error_mm (of the verification; nan without it), stopped_by ("triangles",
     "max_error" or "no_valid_collapse"), seconds (the decimation runs), verify_seconds, retries, flips,
@@ -963,17 +1149,19 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, *, triangles: int | None =
     target = 0 if triangles is None else int(triangles)
     bound_m = None if max_error_mm is None else max_error_mm * 1e-3 * _BOUND_MARGIN
     max_edge_m = None if max_edge_mm is None else max_edge_mm * 1e-3
-    if bound_m is not None:
-        points, point_faces = sample_surface(v, f, per_mm2=_TRACK_PER_MM2, seed=1)
-    else:
+    points, point_faces = sample_surface(v, f, per_mm2=_TRACK_PER_MM2, seed=1)
+    fit_points = points if fit else np.zeros((0, 3))
+    if bound_m is None:
+        # Without a bound the points are not tracked through the collapses, only fitted to afterwards.
         points, point_faces = np.zeros((0, 3)), np.zeros(0, np.int64)
     retries = 0
     seconds = verify_seconds = 0.0
     dense = None
     while True:
         t0 = time.perf_counter()
-        out_v, out_f, stopped_by, flips, rejected = _run(v, f, w, target, bound_m, max_edge_m, min_angle_deg,
-                                                         max_normal_change_deg, points, point_faces)
+        out_v, out_f, stopped_by, flips, rejected, moves = _run(v, f, w, target, bound_m, max_edge_m, min_angle_deg,
+                                                                max_normal_change_deg, points, point_faces,
+                                                                fit_points if bound_m is None or not fit else points)
         seconds += time.perf_counter() - t0
         err = None
         if verify:
@@ -994,7 +1182,8 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, *, triangles: int | None =
     report: dict[str, Any] = {"input_triangles": int(len(f)), "input_vertices": int(len(np.unique(f)))}
     report.update(quality_report(out_v, out_f))
     report.update(stopped_by=stopped_by, seconds=seconds, verify_seconds=verify_seconds, retries=retries,
-                  flips=flips, bound_rejections=rejected, verified=err is not None, tracked_points=int(len(points)),
+                  flips=flips, fit_moves=moves, bound_rejections=rejected, verified=err is not None,
+                  tracked_points=int(len(points)),
                   internal_bound_mm=None if bound_m is None else bound_m * 1e3)
     if err is not None:
         report.update(err.as_dict())

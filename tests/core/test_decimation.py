@@ -243,3 +243,31 @@ def test_igea_bound_holds_on_the_verification_samples(igea):
     # And on other dense samples than the decimator verified with.
     _, d, _ = closest_points(r.vertices, r.faces, _samples(v, f, 400_000, seed=11))
     assert d.max() * 1000 <= 1.0
+
+
+def test_fitting_lowers_the_error_against_brute_force():
+    # The bumpy sheet keeps curvature everywhere, so the quadric positions leave room the fitting step can take.
+    v, f = _wavy_sheet(30)
+    pts = _samples(v, f, 3000, seed=3)
+    plain = decimate(v, f, triangles=150, fit=False)
+    fitted = decimate(v, f, triangles=150)
+    assert len(plain.faces) == len(fitted.faces) == 150
+    assert plain.report["fit_moves"] == 0 < fitted.report["fit_moves"]
+    d0 = _brute_distance(pts, plain.vertices, plain.faces)
+    d1 = _brute_distance(pts, fitted.vertices, fitted.faces)
+    rms0, rms1 = np.sqrt(np.mean(d0 ** 2)), np.sqrt(np.mean(d1 ** 2))
+    assert rms1 < 0.8 * rms0
+    assert d1.max() < d0.max()
+    # The moves kept the faces unfolded and the triangles no worse than the floor allows.
+    assert np.all(face_normals(fitted.vertices, fitted.faces)[:, 2] > 0)
+    assert min_angles_deg(fitted.vertices, fitted.faces).min() >= min(20.0, min_angles_deg(plain.vertices,
+                                                                                          plain.faces).min()) - 1e-6
+    assert manifold_problems(fitted.faces, len(fitted.vertices)) == []
+
+
+def test_fitting_keeps_the_bound_against_brute_force():
+    v, f = _wavy_sheet(30)
+    r = decimate(v, f, max_error_mm=0.3)
+    assert r.report["fit_moves"] > 0
+    d = _brute_distance(_samples(v, f, 4000, seed=11), r.vertices, r.faces)
+    assert d.max() * 1000 <= 0.3
