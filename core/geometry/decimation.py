@@ -10,19 +10,19 @@ through each boundary edge perpendicular to its face, G&H §6.1), boundary verti
 and an interior vertex collapsing onto a boundary goes to the boundary vertex.
 
 A collapse is refused when it would flip or fold a face (normal change over a limit), make a triangle sharper than an
-angle floor (unless it is sharper already and gets better), make an edge longer than a cap, break the link condition
-(Dey et al. 1999: the result stays a 2-manifold) or, with a distance bound, move the surface away from the original
-by more than the bound. The bound is tracked on points of the original surface (its vertices plus coarse area
-samples), each assigned to the current face nearest to it: a collapse re-measures the points of the faces it changes
-against the new local faces only, which over-estimates the true distance (the nearest face could be elsewhere), so
-the check errs on the safe side. After the collapses, edge flips that raise the minimum angle run under the same
-checks. Then a fitting step (Hoppe et al. 1993, "Mesh optimization", the E_dist term) moves the vertices toward the
-original: points of the original (vertices plus the coarse samples) are projected onto their nearest current faces
-and each vertex goes to the least-squares position of the points on its faces, with a tangential spring toward its
-neighbours' centroid that keeps the solve well posed and evens the triangles; a move passes the same fold, floor and
-bound checks, and the flips run once more. The result is then verified on dense area-uniform samples
-(core.geometry.surface_error), and rerun, tracking the dense points too, when one between the tracked ones is found
-beyond the bound.
+angle floor (unless a face around the edge is that sharp already: a scan's slivers must not freeze their
+neighbourhood), make an edge longer than a cap, break the link condition (Dey et al. 1999: the result stays a
+2-manifold) or, with a distance bound, move the surface away from the original by more than the bound. The bound is
+tracked on points of the original surface (its vertices plus coarse area samples), each assigned to the current face
+nearest to it: a collapse re-measures the points of the faces it changes against the new local faces only, which
+over-estimates the true distance (the nearest face could be elsewhere), so the check errs on the safe side. After the
+collapses, edge flips that raise the minimum angle run under the same checks. Then a fitting step (Hoppe et al. 1993,
+"Mesh optimization", the E_dist term) moves the vertices toward the original: points of the original (vertices plus
+the coarse samples) are projected onto their nearest current faces and each vertex goes to the least-squares position
+of the points on its faces, with a tangential spring toward its neighbours' centroid that keeps the solve well posed
+and evens the triangles; a move passes the same fold, floor and bound checks, and the flips run once more. The result
+is then verified on dense area-uniform samples (core.geometry.surface_error), and rerun, tracking the dense points
+too, when one between the tracked ones is found beyond the bound.
 """
 
 import math
@@ -571,6 +571,16 @@ def _collapse_kernel(V, F, W, target_faces, bound2, max_edge2, min_angle, cos_li
         cost, p = _target(a, b, V, Q, bnd, shared_faces == 1, 1.0)
         if cost == np.inf:
             continue
+        # A triangle sharper than the floor is allowed when the neighbourhood already has one as sharp (a scan's
+        # slivers would otherwise block every collapse around them) - the result is never worse than the input.
+        worst_old = np.inf
+        if min_angle > 0.0:
+            for side in range(2):
+                ring = ra if side == 0 else rb
+                cnt = nfa if side == 0 else nfb
+                for i in range(cnt):
+                    f = ring[i]
+                    worst_old = min(worst_old, _min_angle(_pt(V, F[f, 0]), _pt(V, F[f, 1]), _pt(V, F[f, 2])))
         # The faces that survive, with b renamed a; each checked for folding, sharpness and long edges.
         nnew = 0
         nold = 0
@@ -613,7 +623,7 @@ def _collapse_kernel(V, F, W, target_faces, bound2, max_edge2, min_angle, cos_li
                         break
                 if min_angle > 0.0:
                     ang = _min_angle(q0, q1, q2)
-                    if ang < min_angle and ang < _min_angle(o0, o1, o2):
+                    if ang < min_angle and ang < worst_old:
                         ok = False
                         break
                 if max_edge2 > 0.0:
@@ -1119,7 +1129,7 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, *, triangles: int | None =
     vertices: (n, 3) float64 metres. faces: (m, 3) int, counter-clockwise; a manifold (boundaries allowed).
     triangles: stop at this many triangles. max_error_mm: the largest distance, millimetres, from any point of the
     original surface to the result (a guarantee, verified on dense samples when verify). max_edge_mm: no new edge
-    longer. min_angle_deg: no new triangle sharper, unless the one it replaces was sharper (None: no floor).
+    longer. min_angle_deg: no new triangle sharper, unless a face it replaces was as sharp (None: no floor).
     max_normal_change_deg: no face turns more in one collapse (None: only flips refused). weights: (n,) float64 > 0
     per vertex, multiplying the collapse cost (feature_weights). symmetry_plane_x: not supported yet (MimeticError).
     verify: measure the result on dense area-uniform samples of the original (core.geometry.surface_error); with
