@@ -43,6 +43,12 @@ _BOUND_MARGIN = 0.92
 # Tracked area samples per mm^2 on top of the original vertices: the vertices of a scan are already
 # far denser than the decimated mesh, the samples (1.4 mm apart) cover long thin triangles of the original.
 _TRACK_PER_MM2 = 0.5
+# Each rerun also lowers the internal bound by this factor.
+_RETRY_TIGHTEN = 0.95
+# Original faces with a verification sample beyond this fraction of the bound are sampled again at this density
+# (0.125 mm apart), to catch the peaks of the distance between the samples.
+_HOT_FRACTION = 0.8
+_HOT_PER_MM2 = 64.0
 # Verification failures are rerun at most this many times (the last one tracks every verification point).
 _MAX_RETRIES = 2
 # Boundary constraint planes weigh this much per squared metre of boundary edge (G&H §6.1 use a large penalty; the
@@ -61,7 +67,7 @@ _FLIP_PASSES = 4
 # The fitting step (Hoppe et al. 1993): projection / least-squares rounds, and the tangential spring's strength
 # against the data term (relative: 1 puts a vertex halfway between its data optimum and its neighbours' centroid).
 _FIT_ITERATIONS = 4
-_FIT_SPRING = 0.1
+_FIT_SPRING = 0.03
 # Relative area below which a triangle counts as degenerate (against the squared mean edge length).
 _DEGENERATE = 1e-10
 
@@ -1179,6 +1185,16 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, *, triangles: int | None =
             if dense is None:
                 dense = sample_surface(v, f)
             err = distance_to_surface(dense[0], out_v, out_f)
+            if max_error_mm is not None:
+                # The distance can peak between samples (it grows up to the spacing times the sine of the tilt
+                # between the surfaces), so the original faces whose samples come near the bound are sampled
+                # again, finer; those points join the verification for good.
+                hot = np.unique(dense[1][err.distances > _HOT_FRACTION * max_error_mm * 1e-3])
+                if len(hot):
+                    extra, extra_faces = sample_surface(v, f[hot], per_mm2=_HOT_PER_MM2, seed=2 + retries,
+                                                        include_vertices=False)
+                    dense = (np.concatenate([dense[0], extra]), np.concatenate([dense[1], hot[extra_faces]]))
+                    err = distance_to_surface(dense[0], out_v, out_f)
             verify_seconds += time.perf_counter() - t0
         if err is None or max_error_mm is None or err.max_mm <= max_error_mm or retries >= _MAX_RETRIES:
             break
@@ -1189,6 +1205,8 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, *, triangles: int | None =
         near = err.distances > 0.8 * bound_m if retries < _MAX_RETRIES else np.ones(len(dense[0]), bool)
         points = np.concatenate([points, dense[0][near]])
         point_faces = np.concatenate([point_faces, dense[1][near]])
+        # What lies between the tracked points exceeded the margin once: leave it more room.
+        bound_m *= _RETRY_TIGHTEN
     report: dict[str, Any] = {"input_triangles": int(len(f)), "input_vertices": int(len(np.unique(f)))}
     report.update(quality_report(out_v, out_f))
     report.update(stopped_by=stopped_by, seconds=seconds, verify_seconds=verify_seconds, retries=retries,
