@@ -1126,7 +1126,7 @@ def _run(v, f, w, target, bound_m, max_edge_m, min_angle_deg, max_normal_deg, po
 
 def decimate(vertices: np.ndarray, faces: np.ndarray, *, triangles: int | None = None,
              max_error_mm: float | None = None, max_edge_mm: float | None = None,
-             min_angle_deg: float | None = 20.0, max_normal_change_deg: float | None = 60.0,
+             min_angle_deg: float | None = 10.0, max_normal_change_deg: float | None = 60.0,
              weights: np.ndarray | None = None, symmetry_plane_x: float | None = None,
              verify: bool = True, fit: bool = True) -> Decimation:
     """Decimate a triangle mesh by quadric edge collapse (module docstring), to a triangle count, a distance bound,
@@ -1135,7 +1135,8 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, *, triangles: int | None =
     vertices: (n, 3) float64 metres. faces: (m, 3) int, counter-clockwise; a manifold (boundaries allowed).
     triangles: stop at this many triangles. max_error_mm: the largest distance, millimetres, from any point of the
     original surface to the result (a guarantee, verified on dense samples when verify). max_edge_mm: no new edge
-    longer. min_angle_deg: no new triangle sharper, unless a face it replaces was as sharp (None: no floor).
+    longer. min_angle_deg: no new triangle sharper, unless a face it replaces was as sharp (None: no floor; the
+    default 10 lets the collapses reach the accurate positions, the flips and the fitting then even the triangles).
     max_normal_change_deg: no face turns more in one collapse (None: only flips refused). weights: (n,) float64 > 0
     per vertex, multiplying the collapse cost (feature_weights). symmetry_plane_x: not supported yet (MimeticError).
     verify: measure the result on dense area-uniform samples of the original (core.geometry.surface_error); with

@@ -251,7 +251,8 @@ def test_fitting_lowers_the_error_against_brute_force():
     pts = _samples(v, f, 3000, seed=3)
     plain = decimate(v, f, triangles=150, fit=False)
     fitted = decimate(v, f, triangles=150)
-    assert len(plain.faces) == len(fitted.faces) == 150
+    # The same collapses (a boundary collapse removes one face, so the count may land one short).
+    assert len(plain.faces) == len(fitted.faces) and abs(len(fitted.faces) - 150) <= 1
     assert plain.report["fit_moves"] == 0 < fitted.report["fit_moves"]
     d0 = _brute_distance(pts, plain.vertices, plain.faces)
     d1 = _brute_distance(pts, fitted.vertices, fitted.faces)
@@ -260,7 +261,7 @@ def test_fitting_lowers_the_error_against_brute_force():
     assert d1.max() < d0.max()
     # The moves kept the faces unfolded and the triangles no worse than the floor allows.
     assert np.all(face_normals(fitted.vertices, fitted.faces)[:, 2] > 0)
-    assert min_angles_deg(fitted.vertices, fitted.faces).min() >= min(20.0, min_angles_deg(plain.vertices,
+    assert min_angles_deg(fitted.vertices, fitted.faces).min() >= min(10.0, min_angles_deg(plain.vertices,
                                                                                           plain.faces).min()) - 1e-6
     assert manifold_problems(fitted.faces, len(fitted.vertices)) == []
 
