@@ -155,6 +155,29 @@ def _min_angle(a, b, c):
 
 
 @_kernel
+def _face_change_ok(o0, o1, o2, q0, q1, q2, cos_limit, min_angle, sharp_ok):
+    """Whether triangle o0 o1 o2 may become q0 q1 q2: not degenerate, not turned past the normal limit (nor
+    flipped), and not sharper than the floor min_angle unless no sharper than sharp_ok (radians)."""
+    no = _outer(_minus(o1, o0), _minus(o2, o0))
+    e1 = _minus(q1, q0)
+    e2 = _minus(q2, q0)
+    nn = _outer(e1, e2)
+    lo = math.sqrt(_inner(no, no))
+    ln = math.sqrt(_inner(nn, nn))
+    if ln <= 1e-12 * (_inner(e1, e1) + _inner(e2, e2)):
+        return False
+    if lo > 0.0:
+        cosn = _inner(no, nn) / (lo * ln)
+        if cosn < cos_limit or cosn <= 0.0:
+            return False
+    if min_angle > 0.0:
+        ang = _min_angle(q0, q1, q2)
+        if ang < min_angle and ang < sharp_ok:
+            return False
+    return True
+
+
+@_kernel
 def _quadric_value(q, x):
     """x^T A x + 2 b.x + c for the quadric q = (A00 A01 A02 b0 A11 A12 b1 A22 b2 c)."""
     return (q[0] * x[0] * x[0] + 2.0 * q[1] * x[0] * x[1] + 2.0 * q[2] * x[0] * x[2] + 2.0 * q[3] * x[0]
@@ -612,26 +635,9 @@ def _collapse_kernel(V, F, W, target_faces, bound2, max_edge2, min_angle, cos_li
                 q1 = p if nv[nnew - 1, 1] == a else _pt(V, nv[nnew - 1, 1])
                 q2 = p if nv[nnew - 1, 2] == a else _pt(V, nv[nnew - 1, 2])
                 o0, o1, o2 = _pt(V, F[f, 0]), _pt(V, F[f, 1]), _pt(V, F[f, 2])
-                no = _outer(_minus(o1, o0), _minus(o2, o0))
-                e1 = _minus(q1, q0)
-                e2 = _minus(q2, q0)
-                nn = _outer(e1, e2)
-                lo = math.sqrt(_inner(no, no))
-                ln = math.sqrt(_inner(nn, nn))
-                scale = _inner(e1, e1) + _inner(e2, e2)
-                if ln <= 1e-12 * scale:
+                if not _face_change_ok(o0, o1, o2, q0, q1, q2, cos_limit, min_angle, worst_old):
                     ok = False
                     break
-                if lo > 0.0:
-                    cosn = _inner(no, nn) / (lo * ln)
-                    if cosn < cos_limit or cosn <= 0.0:
-                        ok = False
-                        break
-                if min_angle > 0.0:
-                    ang = _min_angle(q0, q1, q2)
-                    if ang < min_angle and ang < worst_old:
-                        ok = False
-                        break
                 if max_edge2 > 0.0:
                     # Only the edges at a are new; q - p is zero for a itself.
                     d0, d1, d2 = _minus(q0, p), _minus(q1, p), _minus(q2, p)
@@ -751,15 +757,18 @@ def _collapse_kernel(V, F, W, target_faces, bound2, max_edge2, min_angle, cos_li
 
 
 @_kernel
+def _point_buffers(npts, bound2):
+    """Whether npts tracked points are checked against the bound bound2, and _points_fit's work arrays for them."""
+    n = max(npts, 1)
+    return npts > 0 and bound2 >= 0.0, np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n)
+
+
+@_kernel
 def _flip_kernel(V, F, fdead, P, phead, ptail, pnext, emax, bound2, cos_limit, cos_dihedral, passes, gain):
     """Flip interior edges where that raises the smaller minimum angle of the two faces by more than gain, keeping
     normals within the limit and, when bound2 >= 0, every tracked point within the bound. Returns flips done."""
     m = F.shape[0]
-    npts = P.shape[0]
-    track = npts > 0 and bound2 >= 0.0
-    scratch = np.empty(max(npts, 1), np.int64)
-    best = np.empty(max(npts, 1), np.int64)
-    bestd = np.empty(max(npts, 1))
+    track, scratch, best, bestd = _point_buffers(P.shape[0], bound2)
     # Face across each side: rebuilt per pass from a hash of directed edges sorted by their first vertex.
     flips = 0
     old = np.empty(2, np.int64)
@@ -860,11 +869,7 @@ def _fit_sweep(V, F, fixed, vstart, vfaces, pstart, porder, P, B, min_angle, cos
     nring_max = _RING
     ring = np.empty(nring_max, np.int64)
     nv = np.empty((nring_max, 3), np.int64)
-    npts = TP.shape[0]
-    track = npts > 0 and bound2 >= 0.0
-    scratch = np.empty(max(npts, 1), np.int64)
-    best = np.empty(max(npts, 1), np.int64)
-    bestd = np.empty(max(npts, 1))
+    track, scratch, best, bestd = _point_buffers(TP.shape[0], bound2)
     moved = 0
     for v in range(V.shape[0]):
         if fixed[v]:
@@ -924,25 +929,10 @@ def _fit_sweep(V, F, fixed, vstart, vfaces, pstart, porder, P, B, min_angle, cos
             q1 = p if nv[i, 1] == v else _pt(V, nv[i, 1])
             q2 = p if nv[i, 2] == v else _pt(V, nv[i, 2])
             o0, o1, o2 = _pt(V, nv[i, 0]), _pt(V, nv[i, 1]), _pt(V, nv[i, 2])
-            no = _outer(_minus(o1, o0), _minus(o2, o0))
-            e1 = _minus(q1, q0)
-            e2 = _minus(q2, q0)
-            nn = _outer(e1, e2)
-            lo = math.sqrt(_inner(no, no))
-            lnn = math.sqrt(_inner(nn, nn))
-            if lnn <= 1e-12 * (_inner(e1, e1) + _inner(e2, e2)):
+            sharp = _min_angle(o0, o1, o2) if min_angle > 0.0 else 0.0
+            if not _face_change_ok(o0, o1, o2, q0, q1, q2, cos_limit, min_angle, sharp):
                 ok = False
                 break
-            if lo > 0.0:
-                cosn = _inner(no, nn) / (lo * lnn)
-                if cosn < cos_limit or cosn <= 0.0:
-                    ok = False
-                    break
-            if min_angle > 0.0:
-                ang = _min_angle(q0, q1, q2)
-                if ang < min_angle and ang < _min_angle(o0, o1, o2):
-                    ok = False
-                    break
         if not ok:
             continue
         if track:
