@@ -46,9 +46,9 @@ _TRACK_PER_MM2 = 0.5
 # Each rerun also lowers the internal bound by this factor.
 _RETRY_TIGHTEN = 0.95
 # Original faces with a verification sample beyond this fraction of the bound are sampled again at this density
-# (0.125 mm apart), to catch the peaks of the distance between the samples.
+# (0.25 mm apart), to catch the peaks of the distance between the samples.
 _HOT_FRACTION = 0.8
-_HOT_PER_MM2 = 64.0
+_HOT_PER_MM2 = 16.0
 # Verification failures are rerun at most this many times (the last one tracks every verification point).
 _MAX_RETRIES = 2
 # Boundary constraint planes weigh this much per squared metre of boundary edge (G&H §6.1 use a large penalty; the
