@@ -104,8 +104,9 @@ class MIMETIC_OT_decimate_scan(_ScanOperator):
                                 description="One-sided distance bound from the scan to the result (mm; 0: none)")
     max_edge_mm: FloatProperty(name="Max Edge", default=0.0, min=0.0, soft_max=50.0,
                                description="Longest edge allowed (mm; 0: no cap)")
-    min_angle_deg: FloatProperty(name="Min Angle", default=20.0, min=0.0, max=50.0,
-                                 description="No collapse makes a triangle with a smaller angle (degrees)")
+    min_angle_deg: FloatProperty(name="Min Angle", default=10.0, min=0.0, max=50.0,
+                                 description="No collapse makes a triangle sharper than this (degrees), unless the "
+                                             "scan has one as sharp there already; edge flips then lift the angles")
 
     def run(self, context):
         from ..addon.scan import write_result_object

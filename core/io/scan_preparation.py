@@ -52,7 +52,7 @@ class ScanSettings:
     triangles: int | None = DEFAULT_CAGE_TRIANGLES
     max_error_mm: float | None = DEFAULT_MAX_ERROR_MM
     max_edge_mm: float | None = None
-    min_angle_deg: float | None = 20.0
+    min_angle_deg: float | None = 10.0
     feature_weights: bool = True
     lip_line: np.ndarray | None = None
 
