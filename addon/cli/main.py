@@ -31,33 +31,31 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(message)
 
 
-def _positive(option):
-    """An argparse type: a positive whole number, named `option` in its error."""
+def _number(option, convert, kind, ok, rule):
+    """An argparse type: `convert(text)` (a `kind`, e.g. "whole number") for which ok(value) holds, else an error
+    naming `option` and the `rule`."""
     def parse(text):
         try:
-            n = int(text)
+            x = convert(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{option} must be a whole number, got {text!r}") from None
-        if n <= 0:
-            raise argparse.ArgumentTypeError(f"{option} must be positive, got {n}")
-        return n
+            raise argparse.ArgumentTypeError(f"{option} must be a {kind}, got {text!r}") from None
+        if not ok(x):
+            raise argparse.ArgumentTypeError(f"{option} must be {rule}, got {text}")
+        return x
     return parse
 
 
-_faces = _positive("--faces")
+def _positive(option):
+    """A positive whole number."""
+    return _number(option, int, "whole number", lambda n: n > 0, "positive")
 
 
 def _nonnegative(option):
-    """An argparse type: a number >= 0, named `option` in its error."""
-    def parse(text):
-        try:
-            x = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{option} must be a number, got {text!r}") from None
-        if not x >= 0 or math.isinf(x):
-            raise argparse.ArgumentTypeError(f"{option} must be a finite number >= 0, got {text}")
-        return x
-    return parse
+    """A finite number >= 0."""
+    return _number(option, float, "number", lambda x: 0 <= x < math.inf, "a finite number >= 0")
+
+
+_faces = _positive("--faces")
 
 
 SCAN_SUFFIXES = (".ply", ".obj", ".stl", ".glb", ".gltf")
