@@ -58,6 +58,13 @@ _BOUNDARY_WEIGHT = 10.0
 _MAX_JUMP = 1.5
 # Faces around one vertex the kernels handle; a vertex with more neighbours is left alone.
 _RING = 256
+# The sweeps (_collapse_kernel's phase 0) run while more faces remain than this many times the target (or this
+# fraction of the input without one); each sweep's threshold is this quantile of the live edges' costs, estimated on
+# this many of them.
+_SWEEP_UNTIL = 4.0
+_SWEEP_UNTIL_FRACTION = 0.05
+_SWEEP_FRACTION = 0.1
+_SWEEP_SAMPLE = 4096
 # A flip must raise the smaller minimum angle of its two faces by this much (radians), so flips do not oscillate.
 _FLIP_GAIN = math.radians(0.5)
 # Flips keep the surface nearly where it was: the two faces' normals differ by at most this (degrees) before a flip,
@@ -67,6 +74,9 @@ _FLIP_PASSES = 4
 # The fitting step (Hoppe et al. 1993): projection / least-squares rounds, and the tangential spring's strength
 # against the data term (relative: 1 puts a vertex halfway between its data optimum and its neighbours' centroid).
 _FIT_ITERATIONS = 4
+_FIT_POINTS_PER_FACE = 1000
+# Steps of the walk that finds a point's nearest face again between fitting rounds.
+_WALK_STEPS = 3
 _FIT_SPRING = 0.03
 # Relative area below which a triangle counts as degenerate (against the squared mean edge length).
 _DEGENERATE = 1e-10
@@ -175,6 +185,49 @@ def _face_change_ok(o0, o1, o2, q0, q1, q2, cos_limit, min_angle, sharp_ok):
         if ang < min_angle and ang < sharp_ok:
             return False
     return True
+
+
+@_kernel
+def _min_sin2(a, b, c):
+    """The squared sine of the smallest interior angle of triangle abc (the one opposite its shortest side, at most
+    60 degrees, where the sine grows with the angle): no trigonometry, no square root."""
+    la = _inner(_minus(c, b), _minus(c, b))
+    lb = _inner(_minus(a, c), _minus(a, c))
+    lc = _inner(_minus(b, a), _minus(b, a))
+    if la <= lb and la <= lc:
+        u, v, lu, lv = _minus(b, a), _minus(c, a), lc, lb
+    elif lb <= lc:
+        u, v, lu, lv = _minus(c, b), _minus(a, b), la, lc
+    else:
+        u, v, lu, lv = _minus(a, c), _minus(b, c), lb, la
+    den = lu * lv
+    if den <= 0.0:
+        return 0.0
+    x = _outer(u, v)
+    return _inner(x, x) / den
+
+
+@_kernel
+def _face_change(o0, o1, o2, q0, q1, q2, cos_limit, measure):
+    """Triangle o0 o1 o2 becoming q0 q1 q2: -1 when the new one is degenerate or turned past the normal limit (or
+    flipped), else its smallest angle's squared sine (_min_sin2) when measure, 1 otherwise."""
+    no = _outer(_minus(o1, o0), _minus(o2, o0))
+    e1 = _minus(q1, q0)
+    e2 = _minus(q2, q0)
+    nn = _outer(e1, e2)
+    lo2 = _inner(no, no)
+    ln2 = _inner(nn, nn)
+    s = _inner(e1, e1) + _inner(e2, e2)
+    if ln2 <= 1e-24 * s * s:
+        return -1.0
+    if lo2 > 0.0:
+        dot = _inner(no, nn)
+        # cos = dot / (|no| |nn|) against the limit, squared to leave out the roots (dot > 0 first: not flipped).
+        if dot <= 0.0:
+            return -1.0
+        if cos_limit > 0.0 and dot * dot < cos_limit * cos_limit * lo2 * ln2:
+            return -1.0
+    return _min_sin2(q0, q1, q2) if measure else 1.0
 
 
 @_kernel
@@ -503,7 +556,26 @@ def _reassign(measured, nmeasured, newf, npts, scratch, best, bestd, phead, ptai
 
 
 @_kernel
-def _collapse_kernel(V, F, W, target_faces, bound2, max_edge2, min_angle, cos_limit, P, pface, boundary_weight):
+def _edge_cost(i, j, V, Q, bnd, W, F, vhead, cnext, fdead):
+    """The collapse cost of the edge from i to j of a live face (inf when it must not collapse); a boundary edge when
+    no live face has the reverse edge j -> i (only looked for when both ends are on a boundary)."""
+    boundary_edge = False
+    if bnd[i] and bnd[j]:
+        boundary_edge = True
+        c = vhead[j]
+        while c >= 0:
+            g = c // 3
+            if not fdead[g] and F[g, (c % 3 + 1) % 3] == i and F[g, c % 3] == j:
+                boundary_edge = False
+                break
+            c = cnext[c]
+    cost, _ = _target(i, j, V, Q, bnd, boundary_edge, max(W[i], W[j]))
+    return cost
+
+
+@_kernel
+def _collapse_kernel(V, F, W, target_faces, bound2, max_edge2, min_angle, cos_limit, P, pface, boundary_weight,
+                     sweep_faces, sweep_fraction):
     """Collapse edges cheapest first until target_faces remain or none is allowed. Moves V and rewrites F in place;
     returns (fdead (m,), vdead (n,), live faces, stop code (index in _STOPPED), phead, pnext, bound rejections)."""
     n = V.shape[0]
@@ -530,6 +602,8 @@ def _collapse_kernel(V, F, W, target_faces, bound2, max_edge2, min_angle, cos_li
     best = np.empty(npts, np.int64)
     bestd = np.empty(npts)
     track = npts > 0 and bound2 >= 0.0
+    # The angle floor as the squared sine of the smallest angle (_min_sin2).
+    floor2 = math.sin(min_angle) ** 2 if min_angle > 0.0 else -1.0
     ra = np.empty(_RING, np.int64)
     rb = np.empty(_RING, np.int64)
     na = np.empty(2 * _RING, np.int64)
@@ -545,32 +619,102 @@ def _collapse_kernel(V, F, W, target_faces, bound2, max_edge2, min_angle, cos_li
     kbuf = np.empty(1)
     kbits = kbuf.view(np.int64)
     size = 0
-    for u in range(n):
-        nf = _ring(u, vhead, cnext, fdead, ra)
-        if nf == 0 or nf > _RING:
-            continue
-        k = _neighbours(u, ra, nf, F, na, sa)
-        for i in range(k):
-            w = na[i]
-            if w < u:
-                continue
-            cost, _ = _target(u, w, V, Q, bnd, sa[i] == 1, max(W[u], W[w]))
-            if cost < np.inf:
-                kbuf[0] = cost
-                H, size = _heap_push(H, size, kbits[0], _pack(u, w, 0))
     live = m
     stop = 2
     bound_rejections = 0
-    while size > 0:
+    # Phase 0, the sweeps: while more than sweep_faces remain, the edges cheaper than a threshold collapse in memory
+    # order (a scan's neighbours are near each other in memory, so this runs from the cache, where the cheapest-first
+    # order of the heap jumps across the whole mesh for every collapse), at most one collapse around a vertex per
+    # sweep; the threshold is the sweep_fraction quantile of the live edges' costs, so each sweep takes the cheapest
+    # part of what is left. The last collapses, where the order matters most, go cheapest first off the heap.
+    # ecost[f, k]: the cost of face f's edge (F[f, k], F[f, k + 1]).
+    phase = 0 if live > sweep_faces else 1
+    ecost = np.empty((m if phase == 0 else 0, 3))
+    mark = np.zeros(n if phase == 0 else 0, np.int64)
+    sample = np.empty(_SWEEP_SAMPLE)
+    if phase == 0:
+        for f in range(m):
+            for k in range(3):
+                i = F[f, k]
+                j = F[f, (k + 1) % 3]
+                ecost[f, k] = _edge_cost(i, j, V, Q, bnd, W, F, vhead, cnext, fdead)
+    sweep = 0
+    cursor = 3 * m
+    tau = -1.0
+    made = 1
+    heap_built = False
+    while True:
         if live <= target_faces:
             stop = 0
             break
-        payload = H[0, 1]
-        size = _heap_pop(H, size)
-        a = payload & 67108863
-        b = (payload >> 26) & 67108863
-        if vdead[a] or vdead[b] or (stamp[a] + stamp[b]) & 2047 != payload >> 52:
-            continue
+        if phase == 0:
+            if live <= sweep_faces:
+                phase = 1
+                continue
+            a = -1
+            b = -1
+            while cursor < 3 * m:
+                f = cursor // 3
+                k = cursor % 3
+                cursor += 1
+                if fdead[f] or ecost[f, k] > tau:
+                    continue
+                i = F[f, k]
+                j = F[f, (k + 1) % 3]
+                if mark[i] == sweep or mark[j] == sweep:
+                    continue
+                a = i
+                b = j
+                break
+            if a < 0:
+                if made == 0 and sweep > 0:
+                    phase = 1                     # a sweep that collapsed nothing: the heap takes over
+                    continue
+                # Next sweep: the threshold from a strided sample of the live edges' costs.
+                cnt = 0
+                stride = max(1, (3 * m) // _SWEEP_SAMPLE)
+                for c in range(0, 3 * m, stride):
+                    if not fdead[c // 3] and cnt < _SWEEP_SAMPLE:
+                        sample[cnt] = ecost[c // 3, c % 3]
+                        cnt += 1
+                if cnt == 0:
+                    break
+                srt = np.sort(sample[:cnt])
+                tau = srt[min(cnt - 1, int(sweep_fraction * cnt))]
+                if tau == np.inf:
+                    phase = 1
+                    continue
+                sweep += 1
+                cursor = 0
+                made = 0
+                continue
+        else:
+            if not heap_built:
+                heap_built = True
+                dirty[:] = False
+                for u in range(n):
+                    if vdead[u]:
+                        continue
+                    nf = _ring(u, vhead, cnext, fdead, ra)
+                    if nf == 0 or nf > _RING:
+                        continue
+                    k = _neighbours(u, ra, nf, F, na, sa)
+                    for i in range(k):
+                        w = na[i]
+                        if w < u:
+                            continue
+                        cost, _ = _target(u, w, V, Q, bnd, sa[i] == 1, max(W[u], W[w]))
+                        if cost < np.inf:
+                            kbuf[0] = cost
+                            H, size = _heap_push(H, size, kbits[0], _pack(u, w, stamp[u] + stamp[w]))
+            if size == 0:
+                break
+            payload = H[0, 1]
+            size = _heap_pop(H, size)
+            a = payload & 67108863
+            b = (payload >> 26) & 67108863
+            if vdead[a] or vdead[b] or (stamp[a] + stamp[b]) & 2047 != payload >> 52:
+                continue
         nfa = _ring(a, vhead, cnext, fdead, ra)
         nfb = _ring(b, vhead, cnext, fdead, rb)
         if nfa > _RING or nfb > _RING:
@@ -600,20 +744,11 @@ def _collapse_kernel(V, F, W, target_faces, bound2, max_edge2, min_angle, cos_li
         cost, p = _target(a, b, V, Q, bnd, shared_faces == 1, 1.0)
         if cost == np.inf:
             continue
-        # A triangle sharper than the floor is allowed when the neighbourhood already has one as sharp (a scan's
-        # slivers would otherwise block every collapse around them) - the result is never worse than the input.
-        worst_old = np.inf
-        if min_angle > 0.0:
-            for side in range(2):
-                ring = ra if side == 0 else rb
-                cnt = nfa if side == 0 else nfb
-                for i in range(cnt):
-                    f = ring[i]
-                    worst_old = min(worst_old, _min_angle(_pt(V, F[f, 0]), _pt(V, F[f, 1]), _pt(V, F[f, 2])))
         # The faces that survive, with b renamed a; each checked for folding, sharpness and long edges.
         nnew = 0
         nold = 0
         ok = True
+        sharpest = np.inf
         for side in range(2):
             ring = ra if side == 0 else rb
             cnt = nfa if side == 0 else nfb
@@ -635,9 +770,11 @@ def _collapse_kernel(V, F, W, target_faces, bound2, max_edge2, min_angle, cos_li
                 q1 = p if nv[nnew - 1, 1] == a else _pt(V, nv[nnew - 1, 1])
                 q2 = p if nv[nnew - 1, 2] == a else _pt(V, nv[nnew - 1, 2])
                 o0, o1, o2 = _pt(V, F[f, 0]), _pt(V, F[f, 1]), _pt(V, F[f, 2])
-                if not _face_change_ok(o0, o1, o2, q0, q1, q2, cos_limit, min_angle, worst_old):
+                s2 = _face_change(o0, o1, o2, q0, q1, q2, cos_limit, floor2 > 0.0)
+                if s2 < 0.0:
                     ok = False
                     break
+                sharpest = min(sharpest, s2)
                 if max_edge2 > 0.0:
                     # Only the edges at a are new; q - p is zero for a itself.
                     d0, d1, d2 = _minus(q0, p), _minus(q1, p), _minus(q2, p)
@@ -646,6 +783,17 @@ def _collapse_kernel(V, F, W, target_faces, bound2, max_edge2, min_angle, cos_li
                         break
             if not ok:
                 break
+        if ok and sharpest < floor2:
+            # A triangle sharper than the floor is allowed when the neighbourhood already has one as sharp (a scan's
+            # slivers would otherwise block every collapse around them) - the result is never worse than the input.
+            worst_old = np.inf
+            for side in range(2):
+                ring = ra if side == 0 else rb
+                cnt = nfa if side == 0 else nfb
+                for i in range(cnt):
+                    f = ring[i]
+                    worst_old = min(worst_old, _min_sin2(_pt(V, F[f, 0]), _pt(V, F[f, 1]), _pt(V, F[f, 2])))
+            ok = sharpest >= worst_old
         if ok:
             # No two surviving faces on the same three vertices (a collapsed tetrahedron, a folded-over pair).
             for i in range(nnew):
@@ -739,6 +887,17 @@ def _collapse_kernel(V, F, W, target_faces, bound2, max_edge2, min_angle, cos_li
         W[a] = max(W[a], W[b])
         bnd[a] = bnd[a] or bnd[b]
         stamp[a] += 1
+        if phase == 0:
+            # Only the edges at a changed: those of a's faces are costed again; a waits for the next sweep.
+            mark[a] = sweep
+            made += 1
+            nfa = _ring(a, vhead, cnext, fdead, ra)
+            for i in range(min(nfa, _RING)):
+                f = ra[i]
+                for k in range(3):
+                    if F[f, k] == a or F[f, (k + 1) % 3] == a:
+                        ecost[f, k] = _edge_cost(F[f, k], F[f, (k + 1) % 3], V, Q, bnd, W, F, vhead, cnext, fdead)
+            continue
         H, size = _push_ring(a, V, Q, bnd, W, F, vhead, cnext, fdead, stamp, H, size, kbuf, kbits, ra, na, sa)
         # Edges refused earlier near here may be allowed now that their neighbourhood changed.
         nfa = _ring(a, vhead, cnext, fdead, ra)
@@ -946,6 +1105,44 @@ def _fit_sweep(V, F, fixed, vstart, vfaces, pstart, porder, P, B, min_angle, cos
 
 
 @_kernel
+def _reproject(V, F, vstart, vfaces, P, face):
+    """Move each point's face (face (q,), updated in place) to the nearest face of P's point among those sharing a
+    corner with it, walking while that improves (at most _WALK_STEPS steps), unless it still projects inside its
+    face: the fitting step's projection after its first round, when the vertices have moved by a fraction of an
+    edge."""
+    for j in range(P.shape[0]):
+        g = face[j]
+        x = _pt(P, j)
+        a = _pt(V, F[g, 0])
+        e0 = _minus(_pt(V, F[g, 1]), a)
+        e1 = _minus(_pt(V, F[g, 2]), a)
+        n = _outer(e0, e1)
+        nn = _inner(n, n)
+        if nn > 0.0:
+            w = _minus(x, a)
+            s = _inner(_outer(w, e1), n) / nn
+            t = _inner(_outer(e0, w), n) / nn
+            if s >= 0.0 and t >= 0.0 and s + t <= 1.0:
+                continue                          # still over its face: kept (on a smooth surface, its nearest)
+        best = _triangle_d2(x, a, _pt(V, F[g, 1]), _pt(V, F[g, 2]))
+        for _ in range(_WALK_STEPS):
+            start = g
+            for s in range(3):
+                u = F[start, s]
+                for i in range(vstart[u], vstart[u + 1]):
+                    h = vfaces[i]
+                    if h == g:
+                        continue
+                    d2 = _triangle_d2(x, _pt(V, F[h, 0]), _pt(V, F[h, 1]), _pt(V, F[h, 2]))
+                    if d2 < best:
+                        best = d2
+                        g = h
+            if g == start:
+                break
+        face[j] = g
+
+
+@_kernel
 def _barycentrics(V, F, face, Q, B):
     """Barycentric coordinates B (q, 3) of the points Q (q, 3), each on (or nearest to) its face face[i]."""
     for i in range(Q.shape[0]):
@@ -1014,6 +1211,40 @@ def _edge_problems(f, n):
     return problems
 
 
+@_kernel
+def _manifold_edges(F, n):
+    """Whether faces F (m, 3) over n vertices have no repeated corner, no edge on more than two faces and no two
+    faces with the same directed edge (the quick test; _edge_problems says what is wrong)."""
+    m = F.shape[0]
+    vhead = np.full(n, -1, np.int64)
+    cnext = np.full(3 * m, -1, np.int64)
+    for f in range(m):
+        if F[f, 0] == F[f, 1] or F[f, 1] == F[f, 2] or F[f, 0] == F[f, 2]:
+            return False
+        for k in range(3):
+            c = 3 * f + k
+            cnext[c] = vhead[F[f, k]]
+            vhead[F[f, k]] = c
+    for f in range(m):
+        for k in range(3):
+            i = F[f, k]
+            j = F[f, (k + 1) % 3]
+            same = 0
+            faces = 0
+            c = vhead[i]
+            while c >= 0:
+                g = c // 3
+                if F[g, (c % 3 + 1) % 3] == j:
+                    same += 1
+                    faces += 1
+                elif F[g, (c % 3 + 2) % 3] == j:
+                    faces += 1
+                c = cnext[c]
+            if same > 1 or faces > 2:
+                return False
+    return True
+
+
 def _checked_input(vertices, faces, weights):
     v = np.ascontiguousarray(vertices, dtype=np.float64)
     f = np.asarray(faces)
@@ -1028,10 +1259,10 @@ def _checked_input(vertices, faces, weights):
         raise MimeticError("decimate: a face refers to a vertex that does not exist")
     if len(v) >= 1 << 26:
         raise MimeticError(f"decimate: {len(v)} vertices is more than the {1 << 26} this decimator indexes")
-    if not np.isfinite(v[np.unique(f)]).all():
+    if not np.isfinite(v).all() and not np.isfinite(v[np.unique(f)]).all():
         raise MimeticError(f"decimate: {int((~np.isfinite(v)).any(axis=1).sum())} vertices are not finite (NaN "
                            f"or infinite coordinates)")
-    problems = _edge_problems(f, len(v))
+    problems = [] if _manifold_edges(f, len(v)) else _edge_problems(f, len(v))
     if problems:
         raise MimeticError(f"decimate: the mesh is not a manifold ({'; '.join(problems)}); clean it up first "
                            f"(merge vertices, remove degenerate faces, repair non-manifold edges)")
@@ -1070,11 +1301,21 @@ def _fit(V, faces, fit_points, min_angle, cos_limit, tracked, bound2):
     np.cumsum(np.bincount(flat, minlength=n), out=vstart[1:])
     fixed = _boundary_vertices(faces, n)
     tp, phead, ptail, pnext, emax = tracked
+    if len(fit_points) > _FIT_POINTS_PER_FACE * m:
+        # Far more points than the faces need to be placed: a subset (the same one every call).
+        pick = np.random.default_rng(3).choice(len(fit_points), _FIT_POINTS_PER_FACE * m, replace=False)
+        fit_points = fit_points[np.sort(pick)]
     B = np.empty((len(fit_points), 3))
     moves = 0
-    for _ in range(_FIT_ITERATIONS):
-        closest, _, face = closest_points(V, faces, fit_points)
-        _barycentrics(V, faces, face, closest, B)
+    face = np.zeros(0, np.int64)
+    for it in range(_FIT_ITERATIONS):
+        if it == 0:
+            closest, _, face = closest_points(V, faces, fit_points)
+            _barycentrics(V, faces, face, closest, B)
+        else:
+            # The vertices moved by a fraction of an edge: each point's nearest face is its last one or near it.
+            _reproject(V, faces, vstart, vfaces, fit_points, face)
+            _barycentrics(V, faces, face, fit_points, B)
         porder = np.argsort(face, kind="stable")
         pstart = np.zeros(m + 1, np.int64)
         np.cumsum(np.bincount(face, minlength=m), out=pstart[1:])
@@ -1092,8 +1333,10 @@ def _run(v, f, w, target, bound_m, max_edge_m, min_angle_deg, max_normal_deg, po
     max_edge2 = -1.0 if max_edge_m is None else max_edge_m * max_edge_m
     min_angle = -1.0 if min_angle_deg is None else math.radians(min_angle_deg)
     cos_limit = -2.0 if max_normal_deg is None else math.cos(math.radians(max_normal_deg))
+    sweep_faces = int(_SWEEP_UNTIL * target) if target else int(_SWEEP_UNTIL_FRACTION * len(F))
     fdead, _, _, stop, phead, ptail, pnext, emax, rejected, _ = _collapse_kernel(
-        V, F, W, int(target), bound2, max_edge2, min_angle, cos_limit, points, point_faces, _BOUNDARY_WEIGHT)
+        V, F, W, int(target), bound2, max_edge2, min_angle, cos_limit, points, point_faces, _BOUNDARY_WEIGHT,
+        sweep_faces, _SWEEP_FRACTION)
     cos_dihedral = math.cos(math.radians(_FLIP_DIHEDRAL_DEG if max_normal_deg is None
                                          else min(_FLIP_DIHEDRAL_DEG, max_normal_deg)))
     # Flips and fitting run on the live faces only (a few thousand, not the input's count); the point lists follow
@@ -1151,8 +1394,8 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, *, triangles: int | None =
         raise MimeticError(f"decimate: max_normal_change_deg must be in (0, 180], got {max_normal_change_deg}")
     if symmetry_plane_x is not None:
         raise MimeticError("decimate: symmetric decimation (symmetry_plane_x) is not supported yet")
-    v, f, w = _checked_input(vertices, faces, weights)
     _kernel.compile()
+    v, f, w = _checked_input(vertices, faces, weights)
     target = 0 if triangles is None else int(triangles)
     bound_m = None if max_error_mm is None else max_error_mm * 1e-3 * _BOUND_MARGIN
     max_edge_m = None if max_edge_mm is None else max_edge_mm * 1e-3
@@ -1180,8 +1423,10 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, *, triangles: int | None =
                 # The distance can peak between samples (it grows up to the spacing times the sine of the tilt
                 # between the surfaces), so the original faces whose samples come near the bound are sampled
                 # again, finer; those points join the verification for good.
+                # (Not after the last rerun: that one tracked every verification point, so the bound holds on all
+                # of them by construction, and new ones could only find what no rerun is left to fix.)
                 hot = np.unique(dense[1][err.distances > _HOT_FRACTION * max_error_mm * 1e-3])
-                if len(hot):
+                if len(hot) and retries < _MAX_RETRIES:
                     extra, extra_faces = sample_surface(v, f[hot], per_mm2=_HOT_PER_MM2, seed=2 + retries,
                                                         include_vertices=False)
                     dense = (np.concatenate([dense[0], extra]), np.concatenate([dense[1], hot[extra_faces]]))

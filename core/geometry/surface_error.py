@@ -12,6 +12,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..errors import MimeticError
+from ..jit import LazyKernels
 from .proximity import TriangleBvh, build_bvh, closest_points
 
 # Samples per square millimetre of the original surface by default: a 0.5 mm spacing, finer than the 1-2 mm the
@@ -20,6 +21,30 @@ DEFAULT_SAMPLES_PER_MM2 = 4.0
 # No more than this many area samples unless asked (a 268k-triangle head at 4/mm^2 is ~0.7 M; a 10 M-triangle scan
 # would be tens of millions); vertices are always added on top.
 DEFAULT_MAX_SAMPLES = 2_000_000
+
+
+_kernel = LazyKernels(globals())
+
+
+@_kernel
+def _place_samples(V, F, cdf, u, r, points, which):
+    """Sample i on the face whose cumulative area cdf (m,) first exceeds u[i] (u sorted ascending, so one walk
+    along cdf finds them all, in face order), at the point with unit-square coordinates r[i] folded into the
+    triangle."""
+    f = 0
+    m = F.shape[0]
+    for i in range(u.shape[0]):
+        while f < m - 1 and cdf[f] <= u[i]:
+            f += 1
+        s = r[i, 0]
+        t = r[i, 1]
+        if s + t > 1.0:
+            s = 1.0 - s
+            t = 1.0 - t
+        a, b, c = F[f, 0], F[f, 1], F[f, 2]
+        for k in range(3):
+            points[i, k] = V[a, k] + s * (V[b, k] - V[a, k]) + t * (V[c, k] - V[a, k])
+        which[i] = f
 
 
 class SurfaceError(NamedTuple):
@@ -56,21 +81,23 @@ def sample_surface(vertices: np.ndarray, faces: np.ndarray, per_mm2: float = DEF
     f = np.asarray(faces, dtype=np.int64)
     if len(f) == 0:
         raise MimeticError("cannot sample a surface with no faces")
-    tri = v[f]
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    e1 = v[f[:, 1]] - v[f[:, 0]]
+    e2 = v[f[:, 2]] - v[f[:, 0]]
+    area = 0.5 * np.linalg.norm(np.cross(e1, e2), axis=1)
     total_mm2 = float(area.sum()) * 1e6
     count = int(min(max_samples, max(1, round(total_mm2 * per_mm2))))
     rng = np.random.default_rng(seed)
     cdf = np.cumsum(area)
-    which = np.searchsorted(cdf, rng.random(count) * cdf[-1], side="right").clip(0, len(f) - 1)
-    # Uniform in a triangle: fold the unit square's upper half back onto the lower one.
+    # Inverse-CDF sampling of the face by area; uniform in a triangle by folding the unit square's upper half
+    # back onto the lower one.
+    u = np.sort(rng.random(count)) * cdf[-1]
     r = rng.random((count, 2))
-    flip = r.sum(axis=1) > 1.0
-    r[flip] = 1.0 - r[flip]
-    t = tri[which]
-    points = t[:, 0] + r[:, :1] * (t[:, 1] - t[:, 0]) + r[:, 1:] * (t[:, 2] - t[:, 0])
+    points = np.empty((count, 3))
+    which = np.empty(count, np.int64)
+    _kernel.compile()
+    _place_samples(v, f, cdf, u, r, points, which)
     if include_vertices:
-        used = np.unique(f)
+        used = np.flatnonzero(np.bincount(f.ravel(), minlength=len(v)))
         # Each vertex belongs to some face; any of them will do for the label.
         first_face = np.empty(len(v), np.int64)
         first_face[f.ravel()[::-1]] = np.repeat(np.arange(len(f)), 3)[::-1]
