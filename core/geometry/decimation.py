@@ -5,9 +5,15 @@ surface of the new mesh", triangles of similar size, detail kept at the eyes and
 The collapse order is Garland & Heckbert 1997 ("Surface simplification using quadric error metrics"): each vertex
 carries the area-weighted sum of the squared-distance quadrics of its faces' planes, an edge's cost is the smallest
 value of the summed quadric of its ends (3x3 solve, endpoints or midpoint when it is ill-conditioned), and the
-cheapest edge goes first. Open boundaries (neck cut, mouth slit, eye openings) get constraint quadrics (planes
-through each boundary edge perpendicular to its face, G&H §6.1), boundary vertices only slide along their boundary,
-and an interior vertex collapsing onto a boundary goes to the boundary vertex.
+cheapest edge goes first - exactly for the last collapses (a heap), in sweeps for the bulk of them: each sweep
+collapses, in memory order, the edges under a threshold (a low quantile of the live edges' costs), at most one
+collapse around a vertex per sweep, the way Forstmann's "Fast Quadric Mesh Simplification" orders its collapses;
+memory order keeps a scan's neighbourhoods in the cache, where cheapest-first jumps across the mesh every time.
+Open boundaries (neck cut, mouth slit, eye openings) get constraint quadrics (planes through each boundary edge
+perpendicular to its face, G&H §6.1), boundary vertices only slide along their boundary, and an interior vertex
+collapsing onto a boundary goes to the boundary vertex. With a count and no bound, a bound still steers: it starts
+low and loosens by a few percent whenever nothing fits under it, so the collapses that would leave the largest
+distance (a thin fold or pocket, cheap to the quadrics for its small area) wait until nothing else is left.
 
 A collapse is refused when it would flip or fold a face (normal change over a limit), make a triangle sharper than an
 angle floor (unless a face around the edge is that sharp already: a scan's slivers must not freeze their
@@ -65,6 +71,7 @@ _SWEEP_UNTIL = 4.0
 _SWEEP_UNTIL_FRACTION = 0.05
 _SWEEP_FRACTION = 0.1
 _SWEEP_SAMPLE = 4096
+_SWEEP_RISE = 1.5
 # A flip must raise the smaller minimum angle of its two faces by this much (radians), so flips do not oscillate.
 _FLIP_GAIN = math.radians(0.5)
 # Flips keep the surface nearly where it was: the two faces' normals differ by at most this (degrees) before a flip,
@@ -75,6 +82,13 @@ _FLIP_PASSES = 4
 # against the data term (relative: 1 puts a vertex halfway between its data optimum and its neighbours' centroid).
 _FIT_ITERATIONS = 4
 _FIT_POINTS_PER_FACE = 1000
+# Steering a count without a bound (decimate's steer): the bound starts at this fraction of the edge of an even
+# mesh at the target count and grows by this factor whenever no collapse fits under it; it is kept on this many
+# points per target face.
+_STEER_START = 0.03
+_STEER_EDGE_CAP = 3.0
+_STEER_RELAX = 1.1
+_STEER_POINTS_PER_FACE = 10
 # Steps of the walk that finds a point's nearest face again between fitting rounds.
 _WALK_STEPS = 3
 _FIT_SPRING = 0.03
@@ -575,9 +589,12 @@ def _edge_cost(i, j, V, Q, bnd, W, F, vhead, cnext, fdead):
 
 @_kernel
 def _collapse_kernel(V, F, W, target_faces, bound2, max_edge2, min_angle, cos_limit, P, pface, boundary_weight,
-                     sweep_faces, sweep_fraction):
-    """Collapse edges cheapest first until target_faces remain or none is allowed. Moves V and rewrites F in place;
-    returns (fdead (m,), vdead (n,), live faces, stop code (index in _STOPPED), phead, pnext, bound rejections)."""
+                     sweep_faces, sweep_fraction, relax):
+    """Collapse edges cheapest first until target_faces remain or none is allowed. Moves V and rewrites F in place.
+    relax > 1: when no collapse is left within the bound, multiply the bound by relax and go on (the bound then
+    steers the collapses toward the smallest largest error that reaches the target, instead of guaranteeing one).
+    Returns (fdead (m,), vdead (n,), live faces, stop code (index in _STOPPED), phead, ptail, pnext, emax, bound
+    rejections, the bound in the end (metres))."""
     n = V.shape[0]
     m = F.shape[0]
     Q, bnd, vhead, cnext = _initial_quadrics(V, F, boundary_weight)
@@ -598,6 +615,7 @@ def _collapse_kernel(V, F, W, target_faces, bound2, max_edge2, min_angle, cos_li
     # emax[f]: an upper bound on the distance from each point assigned to face f to the current surface.
     emax = np.zeros(m)
     bound = math.sqrt(bound2) if bound2 >= 0.0 else np.inf
+    relaxed_at = 0
     scratch = np.empty(npts, np.int64)
     best = np.empty(npts, np.int64)
     bestd = np.empty(npts)
@@ -641,6 +659,7 @@ def _collapse_kernel(V, F, W, target_faces, bound2, max_edge2, min_angle, cos_li
     sweep = 0
     cursor = 3 * m
     tau = -1.0
+    tau_finite = -1.0
     made = 1
     heap_built = False
     while True:
@@ -668,8 +687,21 @@ def _collapse_kernel(V, F, W, target_faces, bound2, max_edge2, min_angle, cos_li
                 break
             if a < 0:
                 if made == 0 and sweep > 0:
-                    phase = 1                     # a sweep that collapsed nothing: the heap takes over
-                    continue
+                    if tau < np.inf:
+                        # Nothing under the threshold fits: offer every edge once.
+                        tau = np.inf
+                        sweep += 1
+                        cursor = 0
+                        continue
+                    if relax > 1.0 and bound_rejections > relaxed_at:
+                        # Nothing at all fits under the bound: loosen it (see relax) and sweep on.
+                        relaxed_at = bound_rejections
+                        bound *= relax
+                        bound2 = bound * bound
+                        tau = tau_finite
+                    else:
+                        phase = 1                 # the heap takes the rest
+                        continue
                 # Next sweep: the threshold from a strided sample of the live edges' costs.
                 cnt = 0
                 stride = max(1, (3 * m) // _SWEEP_SAMPLE)
@@ -680,10 +712,13 @@ def _collapse_kernel(V, F, W, target_faces, bound2, max_edge2, min_angle, cos_li
                 if cnt == 0:
                     break
                 srt = np.sort(sample[:cnt])
-                tau = srt[min(cnt - 1, int(sweep_fraction * cnt))]
+                # Rising at least geometrically: edges the checks refuse stay among the cheapest and would hold the
+                # quantile back.
+                tau = max(srt[min(cnt - 1, int(sweep_fraction * cnt))], _SWEEP_RISE * tau)
                 if tau == np.inf:
                     phase = 1
                     continue
+                tau_finite = tau
                 sweep += 1
                 cursor = 0
                 made = 0
@@ -708,6 +743,13 @@ def _collapse_kernel(V, F, W, target_faces, bound2, max_edge2, min_angle, cos_li
                             kbuf[0] = cost
                             H, size = _heap_push(H, size, kbits[0], _pack(u, w, stamp[u] + stamp[w]))
             if size == 0:
+                if relax > 1.0 and bound_rejections > relaxed_at:
+                    # Stuck at the bound: loosen it and offer every live edge again.
+                    relaxed_at = bound_rejections
+                    bound *= relax
+                    bound2 = bound * bound
+                    heap_built = False
+                    continue
                 break
             payload = H[0, 1]
             size = _heap_pop(H, size)
@@ -912,7 +954,7 @@ def _collapse_kernel(V, F, W, target_faces, bound2, max_edge2, min_angle, cos_li
         stop = 0
     elif stop == 2 and bound_rejections > 0:
         stop = 1
-    return fdead, vdead, live, stop, phead, ptail, pnext, emax, bound_rejections, bnd
+    return fdead, vdead, live, stop, phead, ptail, pnext, emax, bound_rejections, bound
 
 
 @_kernel
@@ -923,7 +965,8 @@ def _point_buffers(npts, bound2):
 
 
 @_kernel
-def _flip_kernel(V, F, fdead, P, phead, ptail, pnext, emax, bound2, cos_limit, cos_dihedral, passes, gain):
+def _flip_kernel(V, F, fdead, P, phead, ptail, pnext, emax, bound2, cos_limit, cos_dihedral, passes, gain,
+                 max_edge2):
     """Flip interior edges where that raises the smaller minimum angle of the two faces by more than gain, keeping
     normals within the limit and, when bound2 >= 0, every tracked point within the bound. Returns flips done."""
     m = F.shape[0]
@@ -975,6 +1018,8 @@ def _flip_kernel(V, F, fdead, P, phead, ptail, pnext, emax, bound2, cos_limit, c
                 pa, pb, pc, pd = _pt(V, a), _pt(V, b), _pt(V, c), _pt(V, d)
                 before = min(_min_angle(pa, pb, pc), _min_angle(pb, pa, pd))
                 after = min(_min_angle(pa, pd, pc), _min_angle(pd, pb, pc))
+                if max_edge2 > 0.0 and _inner(_minus(pd, pc), _minus(pd, pc)) > max_edge2:
+                    continue                      # the new diagonal would break the edge cap
                 if after <= before + gain:
                     continue
                 n1 = _outer(_minus(pb, pa), _minus(pc, pa))
@@ -1018,7 +1063,7 @@ def _flip_kernel(V, F, fdead, P, phead, ptail, pnext, emax, bound2, cos_limit, c
 
 @_kernel
 def _fit_sweep(V, F, fixed, vstart, vfaces, pstart, porder, P, B, min_angle, cos_limit, spring, TP, phead, ptail,
-               pnext, emax, bound2):
+               pnext, emax, bound2, max_edge2):
     """One Gauss-Seidel sweep of the fitting step (Hoppe et al. 1993, E_dist with the projections held): each free
     vertex moves to the least-squares position of the fit points P (q, 3) on its faces, each at barycentric B (q, 3)
     of its face (porder[pstart[f]:pstart[f + 1]] lists face f's points), plus a tangential spring of relative
@@ -1092,6 +1137,11 @@ def _fit_sweep(V, F, fixed, vstart, vfaces, pstart, porder, P, B, min_angle, cos
             if not _face_change_ok(o0, o1, o2, q0, q1, q2, cos_limit, min_angle, sharp):
                 ok = False
                 break
+            if max_edge2 > 0.0:
+                d0, d1, d2 = _minus(q0, p), _minus(q1, p), _minus(q2, p)
+                if max(_inner(d0, d0), max(_inner(d1, d1), _inner(d2, d2))) > max_edge2:
+                    ok = False
+                    break
         if not ok:
             continue
         if track:
@@ -1288,7 +1338,7 @@ def _boundary_vertices(faces, n):
     return out
 
 
-def _fit(V, faces, fit_points, min_angle, cos_limit, tracked, bound2):
+def _fit(V, faces, fit_points, min_angle, cos_limit, tracked, bound2, max_edge2):
     """The fitting step: alternate projecting fit_points (q, 3) metres onto their nearest faces of (V, faces) and
     a least-squares sweep over the vertices (_fit_sweep), _FIT_ITERATIONS times. tracked: (points, phead, ptail,
     pnext, emax) of the distance bound, kept up to date. Moves V in place; returns the vertex moves made."""
@@ -1320,12 +1370,14 @@ def _fit(V, faces, fit_points, min_angle, cos_limit, tracked, bound2):
         pstart = np.zeros(m + 1, np.int64)
         np.cumsum(np.bincount(face, minlength=m), out=pstart[1:])
         moves += int(_fit_sweep(V, faces, fixed, vstart, vfaces, pstart, porder, fit_points, B, min_angle,
-                                cos_limit, _FIT_SPRING, tp, phead, ptail, pnext, emax, bound2))
+                                cos_limit, _FIT_SPRING, tp, phead, ptail, pnext, emax, bound2, max_edge2))
     return moves
 
 
-def _run(v, f, w, target, bound_m, max_edge_m, min_angle_deg, max_normal_deg, points, point_faces, fit_points):
-    """One decimation pass; returns (vertices, faces, stopped_by, flips, bound rejections, fitting moves)."""
+def _run(v, f, w, target, bound_m, max_edge_m, min_angle_deg, max_normal_deg, points, point_faces, fit_points,
+         relax=0.0):
+    """One decimation pass (relax: _collapse_kernel's); returns (vertices, faces, stopped_by, flips, bound
+    rejections, fitting moves, the bound in the end in metres or None)."""
     V = v.copy()
     F = f.copy()
     W = w.copy()
@@ -1334,9 +1386,11 @@ def _run(v, f, w, target, bound_m, max_edge_m, min_angle_deg, max_normal_deg, po
     min_angle = -1.0 if min_angle_deg is None else math.radians(min_angle_deg)
     cos_limit = -2.0 if max_normal_deg is None else math.cos(math.radians(max_normal_deg))
     sweep_faces = int(_SWEEP_UNTIL * target) if target else int(_SWEEP_UNTIL_FRACTION * len(F))
-    fdead, _, _, stop, phead, ptail, pnext, emax, rejected, _ = _collapse_kernel(
+    fdead, _, _, stop, phead, ptail, pnext, emax, rejected, bound_end = _collapse_kernel(
         V, F, W, int(target), bound2, max_edge2, min_angle, cos_limit, points, point_faces, _BOUNDARY_WEIGHT,
-        sweep_faces, _SWEEP_FRACTION)
+        sweep_faces, _SWEEP_FRACTION, relax)
+    if bound_m is not None:
+        bound2 = bound_end * bound_end
     cos_dihedral = math.cos(math.radians(_FLIP_DIHEDRAL_DEG if max_normal_deg is None
                                          else min(_FLIP_DIHEDRAL_DEG, max_normal_deg)))
     # Flips and fitting run on the live faces only (a few thousand, not the input's count); the point lists follow
@@ -1346,22 +1400,24 @@ def _run(v, f, w, target, bound_m, max_edge_m, min_angle_deg, max_normal_deg, po
     tracked = (points, np.ascontiguousarray(phead[alive]), np.ascontiguousarray(ptail[alive]), pnext,
                np.ascontiguousarray(emax[alive]))
     no_dead = np.zeros(len(faces), np.bool_)
-    flips = _flip_kernel(V, faces, no_dead, *tracked, bound2, cos_limit, cos_dihedral, _FLIP_PASSES, _FLIP_GAIN)
-    moves = _fit(V, faces, fit_points, min_angle, cos_limit, tracked, bound2)
+    flips = _flip_kernel(V, faces, no_dead, *tracked, bound2, cos_limit, cos_dihedral, _FLIP_PASSES, _FLIP_GAIN,
+                         max_edge2)
+    moves = _fit(V, faces, fit_points, min_angle, cos_limit, tracked, bound2, max_edge2)
     if moves:
         flips += _flip_kernel(V, faces, no_dead, *tracked, bound2, cos_limit, cos_dihedral, _FLIP_PASSES,
-                              _FLIP_GAIN)
+                              _FLIP_GAIN, max_edge2)
     used = np.zeros(len(V), bool)
     used[faces.ravel()] = True
     remap = np.cumsum(used) - 1
-    return V[used], remap[faces].astype(np.int32), _STOPPED[stop], int(flips), int(rejected), moves
+    return (V[used], remap[faces].astype(np.int32), _STOPPED[stop], int(flips), int(rejected), moves,
+            None if bound_m is None else float(bound_end))
 
 
 def decimate(vertices: np.ndarray, faces: np.ndarray, *, triangles: int | None = None,
              max_error_mm: float | None = None, max_edge_mm: float | None = None,
              min_angle_deg: float | None = 10.0, max_normal_change_deg: float | None = 60.0,
              weights: np.ndarray | None = None, symmetry_plane_x: float | None = None,
-             verify: bool = True, fit: bool = True) -> Decimation:
+             verify: bool = True, fit: bool = True, steer: bool = True) -> Decimation:
     """Decimate a triangle mesh by quadric edge collapse (module docstring), to a triangle count, a distance bound,
     or whichever comes first.
 
@@ -1376,6 +1432,9 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, *, triangles: int | None =
     max_error_mm, a verification over the bound reruns the decimation tracking those samples too, so the bound holds
     on them. Without verify the bound rests on the tracked points (vertices and coarse samples) alone. fit: run
     the fitting step after the collapses (module docstring); False leaves the vertices where the quadrics put them.
+    steer: with a count and no max_error_mm, steer the collapses by a bound that starts at a fraction of the mean
+    edge and loosens by a few percent whenever nothing more fits under it (a smaller largest error for the same
+    count; its last value is the report's steering_bound_mm); False: the quadrics' order alone.
     Returns Decimation(vertices (k, 3) float64 metres, faces (t, 3) int32, report dict: triangles, vertices,
     input_triangles, max/rms/mean/p99_error_mm (of the verification; nan without it), stopped_by ("triangles",
     "max_error" or "no_valid_collapse"), seconds (the decimation runs), verify_seconds, retries, flips,
@@ -1401,17 +1460,39 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, *, triangles: int | None =
     max_edge_m = None if max_edge_mm is None else max_edge_mm * 1e-3
     points, point_faces = sample_surface(v, f, per_mm2=_TRACK_PER_MM2, seed=1)
     fit_points = points if fit else np.zeros((0, 3))
-    if bound_m is None:
+    steering = bound_m is None and target > 0 and steer
+    run_bound, relax = bound_m, 0.0
+    if steering:
+        # A count alone: a bound that starts low and loosens whenever nothing fits under it steers the collapses
+        # toward the smallest largest error that reaches the count (QEM's order alone lets a thin fold or pocket,
+        # cheap for its small area, go flat first). It only steers, so a subset of the points is enough.
+        # The start: a small fraction of the edge an even mesh of the target count would have (equilateral
+        # triangles of the mean area).
+        area = 0.5 * float(np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1).sum())
+        even_edge = math.sqrt(4.0 * area / (math.sqrt(3.0) * target))
+        run_bound = _STEER_START * even_edge
+        if max_edge_m is None:
+            # The bound pushes the collapses out of the detailed parts into the flat ones; a cap keeps the
+            # triangles there from growing long.
+            max_edge_m = _STEER_EDGE_CAP * even_edge
+        relax = _STEER_RELAX
+        keep = min(len(points), _STEER_POINTS_PER_FACE * target)
+        pick = np.sort(np.random.default_rng(4).choice(len(points), keep, replace=False))
+        points, point_faces = points[pick], point_faces[pick]
+    elif bound_m is None:
         # Without a bound the points are not tracked through the collapses, only fitted to afterwards.
         points, point_faces = np.zeros((0, 3)), np.zeros(0, np.int64)
     retries = 0
     seconds = verify_seconds = 0.0
     dense = None
+    steer_end = None
     while True:
         t0 = time.perf_counter()
-        out_v, out_f, stopped_by, flips, rejected, moves = _run(v, f, w, target, bound_m, max_edge_m, min_angle_deg,
-                                                                max_normal_change_deg, points, point_faces,
-                                                                fit_points if bound_m is None or not fit else points)
+        out_v, out_f, stopped_by, flips, rejected, moves, bound_end = _run(
+            v, f, w, target, run_bound, max_edge_m, min_angle_deg, max_normal_change_deg, points, point_faces,
+            fit_points if bound_m is None or not fit else points, relax)
+        if steering:
+            steer_end = bound_end
         seconds += time.perf_counter() - t0
         err = None
         if verify:
@@ -1443,12 +1524,14 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, *, triangles: int | None =
         point_faces = np.concatenate([point_faces, dense[1][near]])
         # What lies between the tracked points exceeded the margin once: leave it more room.
         bound_m *= _RETRY_TIGHTEN
+        run_bound = bound_m
     report: dict[str, Any] = {"input_triangles": int(len(f)), "input_vertices": int(len(np.unique(f)))}
     report.update(quality_report(out_v, out_f))
     report.update(stopped_by=stopped_by, seconds=seconds, verify_seconds=verify_seconds, retries=retries,
                   flips=flips, fit_moves=moves, bound_rejections=rejected, verified=err is not None,
                   tracked_points=int(len(points)),
-                  internal_bound_mm=None if bound_m is None else bound_m * 1e3)
+                  internal_bound_mm=None if bound_m is None else bound_m * 1e3,
+                  steering_bound_mm=None if steer_end is None else steer_end * 1e3)
     if err is not None:
         report.update(err.as_dict())
     else:
