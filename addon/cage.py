@@ -19,6 +19,7 @@ positions are carried into it by the transform between the two objects, which is
 parented to the skin. While posed, the dense mesh's rest positions are kept in names.REST_ATTRIBUTE, as the skin's.
 """
 
+import threading
 import time
 
 import numpy as np
@@ -185,7 +186,7 @@ class RenderMeshWriter:
     """One render mesh written from cage positions: the binding read once, the skin-to-dense transform, a float32
     buffer for the positions. `positions(cage)` computes, `write(cage)` also writes them through the position
     attribute (or the reference key, with shape keys muted as the preview's skin). The preview builds one per
-    render mesh at its start and calls write() on the main thread each frame."""
+    render mesh at its start (PreviewWriters)."""
 
     def __init__(self, skin, dense):
         self.skin = skin
@@ -201,28 +202,129 @@ class RenderMeshWriter:
         key = dense.data.shape_keys
         self.key_block = key.reference_key if key is not None else None
 
-    def positions(self, cage):
-        """(d, 3) float32 dense positions, its frame, for cage positions (n, 3) in the skin's frame (metres)."""
+    def positions(self, cage, out=None, scratch=None):
+        """(d, 3) float32 dense positions, its frame, for cage positions (n, 3) in the skin's frame (metres), into
+        `out` (default: self.buffer) with `scratch` (n, 3) float32 for the carried cage (default: self.cage).
+        Numpy only (no bpy): the preview's deform thread calls it with buffers of its own."""
+        out = self.buffer if out is None else out
+        scratch = self.cage if scratch is None else scratch
         if self.identity:
-            np.copyto(self.cage, cage)
+            np.copyto(scratch, cage)
         else:
-            np.matmul(np.asarray(cage, np.float32), self.linear.T, out=self.cage)
-            self.cage += self.shift
-        return deform(self.binding, self.cage, self.faces, out=self.buffer)
+            np.matmul(np.asarray(cage, np.float32), self.linear.T, out=scratch)
+            scratch += self.shift
+        return deform(self.binding, scratch, self.faces, out=out)
 
     def positions64(self, cage):
         """positions() in float64 throughout (bakes, where keys are differences of positions)."""
         T = _to_dense(self.skin, self.dense)
         return deform(self.binding, np.asarray(cage, np.float64) @ T[:3, :3].T + T[:3, 3], self.faces)
 
-    def write(self, cage):
-        flat = self.positions(cage).ravel()
+    def show(self, positions):
+        """Write (d, 3) float32 positions into the mesh Blender shows: the position attribute, or the reference
+        key when the mesh has shape keys; then the cheapest update that still refreshes its normals (mesh.update():
+        a tag, a few microseconds; update_tag() and a bare foreach_set leave the cached normals stale)."""
+        flat = positions.ravel()
         me = self.dense.data
         if self.key_block is not None:
             self.key_block.points.foreach_set("co", flat)
         else:
             me.attributes["position"].data.foreach_set("vector", flat)
         me.update()
+
+    def write(self, cage):
+        self.show(self.positions(cage))
+
+
+class DeformThread:
+    """One render mesh deformed off the main thread for the Live Preview: the main thread posts the cage positions
+    of a displayed frame (submit) and shows the newest finished result (take); the thread runs
+    RenderMeshWriter.positions on numpy arrays only — it never touches bpy.
+
+    Triple buffered (the thread fills `back`, publishes it as `ready`, the main thread swaps `ready` into `front`
+    and copies it into Blender), and the inbox holds one frame: a frame posted while an older one still waits
+    replaces it (counted in `dropped`), so a loaded machine shows the dense mesh at a lower rate instead of slowing
+    the display. When the thread keeps up, the dense mesh shows the frame before the current one (one display
+    frame late)."""
+
+    MAX_TIMES = 4096                        # deform times kept for stats
+
+    def __init__(self, writer):
+        self.writer = writer
+        n, d = len(writer.cage), len(writer.buffer)
+        self._cond = threading.Condition()
+        self._inbox = np.empty((n, 3), np.float32)
+        self._work = np.empty((n, 3), np.float32)
+        self._scratch = np.empty((n, 3), np.float32)
+        self._back, self._ready, self._front = (np.empty((d, 3), np.float32) for _ in range(3))
+        self._pending = self._busy = self._fresh = self._stopping = False
+        self.error = None
+        self.submitted = self.deformed = self.dropped = 0
+        self.deform_s = []                  # the thread's deform times, seconds (the last MAX_TIMES)
+        self._thread = threading.Thread(target=self._run, name=f"mimetic-deform-{writer.dense.name}", daemon=True)
+        self._thread.start()
+
+    def submit(self, cage):
+        """Post (n, 3) float32 cage positions, skin frame (copied; the caller may reuse its array)."""
+        with self._cond:
+            np.copyto(self._inbox, cage)
+            if self._pending:
+                self.dropped += 1
+            self._pending = True
+            self.submitted += 1
+            self._cond.notify()
+
+    def take(self):
+        """The newest finished (d, 3) float32 positions not taken before, or None; valid until the next take."""
+        with self._cond:
+            if self.error is not None:
+                raise MimeticError(f"preview: deforming render mesh '{self.writer.dense.name}' failed: {self.error}")
+            if not self._fresh:
+                return None
+            self._front, self._ready = self._ready, self._front
+            self._fresh = False
+            return self._front
+
+    def flush(self, timeout=5.0):
+        """Wait until every posted frame is deformed (True), or timeout seconds (False)."""
+        with self._cond:
+            return self._cond.wait_for(lambda: self.error is not None or not (self._pending or self._busy), timeout)
+
+    def stop(self, timeout=5.0):
+        """End the thread (a frame being deformed is finished first). True when it has ended."""
+        with self._cond:
+            self._stopping = True
+            self._cond.notify_all()
+        self._thread.join(timeout)
+        return not self._thread.is_alive()
+
+    def _run(self):
+        while True:
+            with self._cond:
+                self._cond.wait_for(lambda: self._pending or self._stopping)
+                if self._stopping:
+                    return
+                self._work, self._inbox = self._inbox, self._work
+                self._pending = False
+                self._busy = True
+            t = time.perf_counter()
+            try:
+                self.writer.positions(self._work, out=self._back, scratch=self._scratch)
+            except Exception as e:          # noqa: BLE001 — reported to the main thread by take()
+                with self._cond:
+                    self.error = e
+                    self._busy = False
+                    self._cond.notify_all()
+                return
+            t = time.perf_counter() - t
+            with self._cond:
+                self._back, self._ready = self._ready, self._back
+                self._fresh = True
+                self._busy = False
+                self.deformed += 1
+                if len(self.deform_s) < self.MAX_TIMES:
+                    self.deform_s.append(t)
+                self._cond.notify_all()
 
 
 def update_render_meshes(skin, cage_positions):
@@ -263,13 +365,26 @@ def restore_render_meshes(skin):
         restore_render_mesh(dense)
 
 
+# Render meshes from this many vertices are deformed on a thread of their own in the Live Preview (DeformThread);
+# smaller ones cost the main thread well under a millisecond and are written in step with the skin.
+THREADED_VERTICES = 50_000
+
+
 class PreviewWriters:
     """The Live Preview's render meshes: a RenderMeshWriter each, their shown positions saved at the start and put
-    back bit for bit by restore(); other shape keys muted while it runs, as the preview does on the skin."""
+    back bit for bit by restore(); other shape keys muted while it runs, as the preview does on the skin.
 
-    def __init__(self, skin):
+    write(cage) runs on the main thread once per displayed frame. A frame whose cage positions equal the last
+    ones is not deformed again (a held key frame, still sliders). Large meshes (>= THREADED_VERTICES, or all with
+    threaded=True; none with threaded=False) are deformed by a DeformThread: the main thread then only copies the
+    newest finished positions into Blender, one display frame behind the skin while the thread keeps up, at a
+    lower rate (reported by stats) when it does not."""
+
+    def __init__(self, skin, threaded=None):
         self.writers = [RenderMeshWriter(skin, d) for d in render_meshes(skin)]
         self.saved = []
+        self.last = None                    # the cage positions last written or posted, (n, 3) float32
+        self.shown = [0] * len(self.writers)
         for w in self.writers:
             me = w.dense.data
             co = np.empty(3 * len(me.vertices), np.float32)
@@ -283,12 +398,63 @@ class PreviewWriters:
             else:
                 me.attributes["position"].data.foreach_get("vector", co)
             self.saved.append((co, muted))
+        self.threads = [DeformThread(w) if (threaded if threaded is not None else
+                                            len(w.buffer) >= THREADED_VERTICES) else None for w in self.writers]
 
     def write(self, cage):
-        for w in self.writers:
-            w.write(cage)
+        """Show the render meshes for cage positions (n, 3) float32, skin frame (the skin's displayed frame)."""
+        if not self.writers:
+            return
+        changed = self.last is None or not np.array_equal(self.last, cage)
+        if changed:
+            if self.last is None:
+                self.last = np.empty((len(cage), 3), np.float32)
+            np.copyto(self.last, cage)
+        for k, (w, thread) in enumerate(zip(self.writers, self.threads)):
+            if thread is None:
+                if changed:
+                    w.write(cage)
+                    self.shown[k] += 1
+                continue
+            done = thread.take()
+            if done is not None:
+                w.show(done)
+                self.shown[k] += 1
+            if changed:
+                thread.submit(cage)
+
+    def flush(self, timeout=5.0):
+        """Wait for the deform threads' posted frames and show them: afterwards every render mesh shows the last
+        frame written (tests; the end of a headless run). False when a thread did not finish in timeout seconds."""
+        ok = True
+        for k, (w, thread) in enumerate(zip(self.writers, self.threads)):
+            if thread is None:
+                continue
+            ok = thread.flush(timeout) and ok
+            done = thread.take()
+            if done is not None:
+                w.show(done)
+                self.shown[k] += 1
+        return ok
+
+    def stats(self):
+        """Figures for the preview's report: render_meshes, dense_vertices (all of them), dense_threaded (how many
+        are deformed on a thread), dense_shown (frames copied into Blender, summed over the meshes),
+        dense_dropped (posted frames replaced before the thread got to them), dense_deform_ms (the threads'
+        median deform time)."""
+        threads = [t for t in self.threads if t is not None]
+        times = [s for t in threads for s in t.deform_s]
+        return {"render_meshes": len(self.writers), "dense_vertices": sum(len(w.buffer) for w in self.writers),
+                "dense_threaded": len(threads), "dense_shown": sum(self.shown),
+                "dense_dropped": sum(t.dropped for t in threads),
+                "dense_deform_ms": 1e3 * float(np.median(times)) if times else None}
+
+    def stop(self):
+        """End the deform threads (before restore). True when all have ended."""
+        return all([t.stop() for t in self.threads if t is not None])
 
     def restore(self):
+        self.stop()
         for w, (co, muted) in zip(self.writers, self.saved):
             me = w.dense.data
             if w.key_block is not None:

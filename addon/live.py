@@ -30,7 +30,7 @@ class Applier:
     the reference key while the other keys are muted (Blender shows keys, not vertex positions), and both are put
     back on restore."""
 
-    def __init__(self, skin, rest, head):
+    def __init__(self, skin, rest, head, render_threads=None):
         from ..core.speech.performance import head_pivot
         from .cage import PreviewWriters
         from .scene import head_objects
@@ -52,8 +52,9 @@ class Applier:
         else:
             self.mesh.attributes["position"].data.foreach_get("vector", self.saved)
             self.muted = []
-        # Render meshes bound to the skin (addon.cage) follow it, written here on the main thread.
-        self.render = PreviewWriters(skin)
+        # Render meshes bound to the skin (addon.cage) follow it: written here, a large one deformed on a thread
+        # of its own (numpy only) so that the main thread only copies it into Blender.
+        self.render = PreviewWriters(skin, threaded=render_threads)
         self.jaw = head_objects(skin).get("MANDIBLE")
         self.saved_jaw = (tuple(self.jaw.rotation_euler), tuple(self.jaw.location), self.jaw.rotation_mode) \
             if self.jaw is not None else None
@@ -113,10 +114,12 @@ class Applier:
 class PreviewSession:
     """One running preview of one head. source: "sliders" (the head's pose properties, read at every tick) or
     "line" (the Speech panel's line: its curves). ring_size: key frames in the ring (4..64, default 16);
-    keyframe_s: simulated seconds per key frame; slow_s: extra wall seconds per key frame on S (tests, benchmark)."""
+    keyframe_s: simulated seconds per key frame; slow_s: extra wall seconds per key frame on S (tests, benchmark);
+    render_threads: render meshes deformed on threads of their own — None: the large ones (addon.cage
+    THREADED_VERTICES), True: all, False: none (all on the main thread, in step with the skin)."""
 
     def __init__(self, skin, source="sliders", ring_size=16, keyframe_s=KEYFRAME_S, blink=False, head_motion=False,
-                 seed=0, slow_s=0.0, scene=None, curves=None):
+                 seed=0, slow_s=0.0, scene=None, curves=None, render_threads=None):
         from ..core.anatomy.eyelids import build_eyelids
         from ..core.realtime.interpolation import Interpolator
         from ..core.realtime.ring import KeyFrameRing
@@ -149,7 +152,7 @@ class PreviewSession:
         self.worker = SimulationWorker(self.engine, self.ring, self.inputs, dt=keyframe_s, eyelids=eyelids,
                                        slow_s=slow_s)
         self.interpolator = Interpolator(self.ring)
-        self.applier = Applier(skin, rest, head)
+        self.applier = Applier(skin, rest, head, render_threads)
         self.displayed = 0
         self.main_s = 0.0
         self.last = None
@@ -200,6 +203,7 @@ class PreviewSession:
             return
         self.ended = True
         joined = self.worker.stop()
+        joined = self.applier.render.stop() and joined     # before anything touches bpy: the head may be gone
         try:
             self.applier.restore()
         except ReferenceError:
@@ -207,13 +211,18 @@ class PreviewSession:
         if self in _sessions:
             _sessions.remove(self)
         if not joined:
-            raise MimeticError("preview: the simulation thread did not end")
+            raise MimeticError("preview: the simulation thread or a render mesh's deform thread did not end")
 
     # Figures -----------------------------------------------------------------------------------------------------
     def stats(self):
+        """The running figures; with render meshes also addon.cage.PreviewWriters.stats and dense_fps (frames of
+        the render meshes shown per second, each mesh counted)."""
         wall = max(time.perf_counter() - (self.started or time.perf_counter()), 1e-9)
         r = self.ring
-        return {"keyframes": self.worker.keyframes, "sim_keyframes_per_s": self.worker.keyframes / max(
+        dense = self.applier.render.stats() if self.applier.render.writers else {}
+        if dense:
+            dense["dense_fps"] = dense["dense_shown"] / wall / dense["render_meshes"]
+        return dense | {"keyframes": self.worker.keyframes, "sim_keyframes_per_s": self.worker.keyframes / max(
             time.perf_counter() - self.worker.t_start, 1e-9) if self.worker.t_start else 0.0,
                 "displayed": self.displayed, "display_fps": self.displayed / wall,
                 "main_ms_per_frame": 1e3 * self.main_s / max(self.displayed, 1), "ring_size": r.size,
@@ -228,7 +237,8 @@ class PreviewSession:
 
     def hud(self):
         s = self.stats()
-        return (f"Mimetic Live: sim {s['sim_keyframes_per_s']:.0f} key/s · display {s['display_fps']:.0f} fps · "
+        dense = f"dense mesh {s['dense_fps']:.0f} fps · " if "dense_fps" in s else ""
+        return (f"Mimetic Live: sim {s['sim_keyframes_per_s']:.0f} key/s · display {s['display_fps']:.0f} fps · {dense}"
                 f"ring {s['ring_fill']}/{s['ring_size']} · waits S {s['waits_sim']} R {s['waits_render']} · "
                 f"Esc to stop")
 
