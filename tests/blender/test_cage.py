@@ -105,22 +105,82 @@ def test_the_binding_survives_save_and_load(skin, dense, tmp_path):
     assert np.array_equal(points(dense2), rest)
 
 
-def test_live_preview_drives_the_dense_mesh_and_restores_it(skin, dense):
+@pytest.mark.parametrize("render_threads", [None, True])
+def test_live_preview_drives_the_dense_mesh_and_restores_it(skin, dense, render_threads):
     cage.bind_render_mesh(skin, dense)
     rest, skin_rest, faces = points(dense).copy(), points(skin).copy(), cage._cage_faces(skin)
     skin.mimetic.auto_pose = False
     skin.mimetic.jaw_rotation = 0.2
-    session = live.PreviewSession(skin, source="sliders", ring_size=8).start()
+    session = live.PreviewSession(skin, source="sliders", ring_size=8, render_threads=render_threads).start()
     try:
         for _ in range(20):
             session.tick()
             time.sleep(1 / 60)
+        # On its thread the dense mesh shows the frame before the current one: flush shows the last one posted.
+        assert session.applier.render.flush()
         shown_skin = points(skin)
         expect = predicted(skin_rest, faces, rest.astype(float) + DENSE_AT, shown_skin)
         assert np.abs(points(dense) - expect).max() < 2e-6
         assert np.linalg.norm(points(dense) - rest, axis=1).max() > 1e-3
+        s = session.stats()
+        # The test mesh is below the size that gets a thread by default.
+        assert len(rest) < cage.THREADED_VERTICES
+        assert s["render_meshes"] == 1 and s["dense_threaded"] == (1 if render_threads else 0)
+        assert 1 <= s["dense_shown"] <= session.displayed and "dense mesh" in session.hud()
+        threads = [t for t in session.applier.render.threads if t is not None]
     finally:
         session.stop()
+    assert np.array_equal(points(dense), rest)
+    assert all(not t._thread.is_alive() for t in threads)
+
+
+def test_the_deform_thread_shows_what_the_main_thread_computes_and_skips_unchanged_frames(skin, dense):
+    cage.bind_render_mesh(skin, dense)
+    rest, skin_rest = points(dense).copy(), points(skin).copy()
+    rng = np.random.default_rng(3)
+    frames = [(skin_rest + rng.normal(0, 1e-3, skin_rest.shape)).astype(np.float32) for _ in range(6)]
+    sync = cage.PreviewWriters(skin, threaded=False)
+    expect = []
+    for c in frames:
+        sync.write(c)
+        expect.append(points(dense).copy())
+    sync.write(frames[-1].copy())                       # the same positions again: not deformed, not written
+    assert sync.stats()["dense_shown"] == len(frames) and sync.stats()["dense_threaded"] == 0
+    sync.restore()
+    assert np.array_equal(points(dense), rest)
+
+    threaded = cage.PreviewWriters(skin, threaded=True)
+    try:
+        for k, c in enumerate(frames):
+            threaded.write(c)
+            # Whatever it shows is one of the frames posted so far, bit for bit the synchronous result.
+            shown = points(dense)
+            assert np.array_equal(shown, rest) or any(np.array_equal(shown, e) for e in expect[:k + 1])
+            assert threaded.flush()
+        threaded.flush()
+        assert np.array_equal(points(dense), expect[-1])
+        s = threaded.stats()
+        assert s["dense_threaded"] == 1 and s["dense_shown"] == len(frames) and s["dense_dropped"] == 0
+        assert s["dense_deform_ms"] > 0
+    finally:
+        threaded.restore()
+    assert np.array_equal(points(dense), rest) and not threaded.threads[0]._thread.is_alive()
+
+
+def test_a_failing_deform_thread_is_reported_naming_the_mesh_and_the_mesh_restored(skin, dense):
+    cage.bind_render_mesh(skin, dense)
+    rest, skin_rest = points(dense).copy(), points(skin).copy()
+    writers = cage.PreviewWriters(skin, threaded=True)
+    try:
+        def broken(*_args, **_kwargs):
+            raise ValueError("no memory")
+
+        writers.writers[0].positions = broken
+        with pytest.raises(MimeticError, match="render mesh 'scan' failed: no memory"):
+            writers.write(skin_rest + np.float32(1e-3))
+            writers.flush()             # the error is raised by the first call on the main thread after it
+    finally:
+        writers.restore()
     assert np.array_equal(points(dense), rest)
 
 
