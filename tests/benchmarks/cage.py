@@ -14,8 +14,10 @@ posed cage. Reported per cage size and pose:
 plus the rest error of the binding (rest_max_mm, target <= 0.01 mm) and one deform of a 134k-vertex dense mesh on a
 3.5k-triangle cage (deform_134k_ms, the Igea preview's size; target <= 4 ms, the main thread's frame budget).
 In Blender (bpy wheel), the Igea scan (268k triangles) on a 3.5k cage: what the Live Preview's main thread pays per
-frame for it (deform, write through the position attribute, mesh update; target <= 4 ms) and the dense mesh's part of
-an exact bake of a 3 s line (90 shape keys).
+frame for it when the deform runs there (deform, write through the position attribute, mesh update; target <= 4 ms;
+the Live Preview moves the deform of so large a mesh to a thread of its own: `bench preview`), what Blender then
+pays to recompute its vertex normals when it draws the changed mesh (blender_normals_ms, outside our code), and the
+dense mesh's part of an exact bake of a 3 s line (90 shape keys).
 
 Cages come from core.geometry.decimation, as Make Head from Scan builds them (make_cage, which the tests share).
 """
@@ -214,6 +216,16 @@ def blender_figures(scan="igea_mm", triangles=3500, keys=90, repeats=REPEATS):
             times["deform"].append(t1 - t0)
             times["write"].append(t2 - t1)
             times["update"].append(t3 - t2)
+        # What Blender itself pays per changed frame once it draws the mesh (the viewport, on its main thread, not
+        # in main_ms_per_frame): the vertex normals recomputed after a write.
+        normals = np.empty(3 * len(skin.vertices), np.float32)
+        times["blender_normals"] = []
+        for c in cages[:5]:
+            position.foreach_set("vector", deform(binding, c, cf, out=buffer).ravel())
+            me.update()
+            t0 = time.perf_counter()
+            me.vertex_normals.foreach_get("vector", normals)
+            times["blender_normals"].append(time.perf_counter() - t0)
         t = time.perf_counter()
         obj.shape_key_add(name="Basis", from_mix=False)
         for k in range(keys):
@@ -224,8 +236,10 @@ def blender_figures(scan="igea_mm", triangles=3500, keys=90, repeats=REPEATS):
         bpy.data.objects.remove(obj)
         bpy.data.meshes.remove(me)
     ms = {k: 1e3 * float(np.median(v)) for k, v in times.items()}
+    blender_normals_ms = ms.pop("blender_normals")
     return {"scan": scan, "dense_vertices": len(skin.vertices), "dense_triangles": len(skin.faces),
-            "cage_triangles": len(cf), "tool": tool, "bind_s": bind_s, "rest_max_mm": float(1e3 * err.max()),
+            "blender_normals_ms": blender_normals_ms, "cage_triangles": len(cf), "tool": tool, "bind_s": bind_s,
+            "rest_max_mm": float(1e3 * err.max()),
             "deform_ms": ms["deform"], "write_ms": ms["write"], "update_ms": ms["update"],
             "main_ms_per_frame": sum(ms.values()), "bake_keys": keys, "bake_dense_s": bake_s}
 
@@ -279,6 +293,7 @@ def main(args):
         cols = [("scan", 9, None), ("dense_triangles", 9, "{:d}"), ("cage_triangles", 9, "{:d}"),
                 ("bind_s", 7, "{:.2f}"), ("rest_max_mm", 11, "{:.1e}"), ("deform_ms", 9, "{:.2f}"),
                 ("write_ms", 9, "{:.2f}"), ("update_ms", 9, "{:.2f}"), ("main_ms_per_frame", 9, "{:.2f}"),
+                ("blender_normals_ms", 9, "{:.1f}"),
                 ("bake_keys", 5, "{:d}"), ("bake_dense_s", 9, "{:.2f}")]
         print("\n" + table([blender], cols, "(c) in Blender: one preview frame of the dense mesh on the main thread, "
                                            "and its shape keys of an exact 3 s bake"))

@@ -15,8 +15,9 @@ Then the Igea head of Make Head from Scan (a 3.5k-triangle cage simulated, the 2
 shown; issue 11): the same line at ring size 16 with the dense mesh deformed on the main thread (the synchronous
 path, the baseline) and on its own thread (addon.cage.DeformThread: the main thread only copies it into Blender),
 interleaved, REPEATS each — main thread ms per displayed frame (median, p95; target <= 4), display fps (>= 60),
-simulation key frames/s (>= 30, real time), dense_fps (frames of the dense mesh shown per second) and dense_dropped
-(frames the deform thread skipped to keep up); and an exact bake of a 3.3 s line (arctic_a0001) onto it, the whole
+simulation key frames/s (real time: no held frames; waits_sim > 0 when S is ahead), dense_fps (frames of the dense
+mesh shown per second; a frame equal to the last is not written) and dense_dropped (frames the deform thread skipped
+to keep up); and an exact bake of a 3.3 s line (arctic_a0001) onto it, the whole
 bake_speech call (target <= 10 s) and the dense mesh's part of it. The head is built in the run (about a minute and
 a half) unless MIMETIC_BENCH_IGEA_HEAD names a .blend written by `mimetic head-from-scan` of the Igea scan.
 """
@@ -233,8 +234,8 @@ def main(args):
     if dense_rows:
         dcols = [("dense", 6, None), ("frames", 6, "{:d}"), ("main_ms_per_frame", 10, "{:.3f}"),
                  ("main_ms_p95", 9, "{:.3f}"), ("display_fps", 8, "{:.1f}"), ("sim_keyframes_per_s", 10, "{:.1f}"),
-                 ("dense_fps", 8, "{:.1f}"), ("dense_dropped", 8, "{:d}"), ("dense_deform_ms", 9, "{:.2f}"),
-                 ("load_avg_1min", 6, "{:.1f}")]
+                 ("waits_sim", 9, "{:d}"), ("held", 5, "{:d}"), ("dense_fps", 8, "{:.1f}"),
+                 ("dense_dropped", 8, "{:d}"), ("dense_deform_ms", 9, "{:.2f}"), ("load_avg_1min", 6, "{:.1f}")]
         info = report["igea"]
         print("\n" + table(dense_rows, dcols, f"Igea head: cage {info['cage_triangles']} triangles, dense "
                                               f"{info['dense_triangles']} shown, ring 16 (dense deformed on the main "
@@ -267,7 +268,10 @@ def main(args):
         report["targets"].update({
             "Igea, dense shown: main thread <= 4 ms per frame (median)": m["main_ms_per_frame"] <= 4.0,
             "Igea, dense shown: display_fps >= 60": m["display_fps"] >= 59.0,
-            "Igea, dense shown: simulation at least real time (>= 30 key frames/s)": m["sim_keyframes_per_s"] >= 30.0,
+            # Real time: the display never held a frame for want of a key frame while the line played (S is
+            # paced by the ring, so its key frames/s is ~30 when it keeps up).
+            "Igea, dense shown: simulation at least real time (no held frames, no display waits)": all(
+                r["held"] == 0 and r["waits_render"] == 0 for r in dense_rows if r["dense"] == "thread"),
             "Igea: a 3 s line bakes to the dense mesh in <= 10 s": b["bake_s"] <= 10.0,
         })
     finish(report, args, t_start, lambda path: plot(path, rows))
