@@ -1,7 +1,9 @@
 """Render meshes: a dense mesh (the full scan, or any denser mesh) that the artist sees, driven by the head's skin as
 its simulation cage (core.geometry.cage; issue 11 step 5). The skin is simulated; every place that writes the skin's
 positions — a pose (addon.pose), the Live Preview (addon.live), a speech bake (addon.speech) — also writes the render
-meshes bound to it. A head without render meshes is untouched by all of this.
+meshes bound to it. In the Live Preview a large render mesh is deformed on a thread of its own (DeformThread, numpy
+only), so that the main thread only copies its positions into Blender. A head without render meshes is untouched by
+all of this.
 
 What an operator calls (the module keeps no state; everything is on the objects, so it survives save and load):
 
@@ -260,7 +262,7 @@ class DeformThread:
         self._pending = self._busy = self._fresh = self._stopping = False
         self.error = None
         self.submitted = self.deformed = self.dropped = 0
-        self.deform_s = []                  # the thread's deform times, seconds (the last MAX_TIMES)
+        self.deform_s = []                  # the thread's deform times, seconds (the first MAX_TIMES)
         self._thread = threading.Thread(target=self._run, name=f"mimetic-deform-{writer.dense.name}", daemon=True)
         self._thread.start()
 
@@ -400,6 +402,11 @@ class PreviewWriters:
             self.saved.append((co, muted))
         self.threads = [DeformThread(w) if (threaded if threaded is not None else
                                             len(w.buffer) >= THREADED_VERTICES) else None for w in self.writers]
+        # The deform's first call compiles (or loads) its kernel holding the GIL: here, before the display loop,
+        # rather than on the thread while the display runs. Its output (of an all-zero cage) is discarded.
+        for w, thread in zip(self.writers, self.threads):
+            if thread is not None:
+                w.positions(np.zeros_like(w.cage))
 
     def write(self, cage):
         """Show the render meshes for cage positions (n, 3) float32, skin frame (the skin's displayed frame)."""
