@@ -387,6 +387,7 @@ class PreviewWriters:
         self.saved = []
         self.last = None                    # the cage positions last written or posted, (n, 3) float32
         self.shown = [0] * len(self.writers)
+        self.deleted = [False] * len(self.writers)     # render meshes deleted during the preview
         for w in self.writers:
             me = w.dense.data
             co = np.empty(3 * len(me.vertices), np.float32)
@@ -418,17 +419,29 @@ class PreviewWriters:
                 self.last = np.empty((len(cage), 3), np.float32)
             np.copyto(self.last, cage)
         for k, (w, thread) in enumerate(zip(self.writers, self.threads)):
-            if thread is None:
-                if changed:
-                    w.write(cage)
-                    self.shown[k] += 1
+            if self.deleted[k]:
                 continue
-            done = thread.take()
-            if done is not None:
-                w.show(done)
-                self.shown[k] += 1
+            try:
+                if thread is None:
+                    if changed:
+                        w.write(cage)
+                        self.shown[k] += 1
+                    continue
+                done = thread.take()
+                if done is not None:
+                    w.show(done)
+                    self.shown[k] += 1
+            except ReferenceError:
+                # The artist deleted the render mesh during the preview: it is left out from here on.
+                self._delete(k)
+                continue
             if changed:
                 thread.submit(cage)
+
+    def _delete(self, k):
+        self.deleted[k] = True
+        if self.threads[k] is not None:
+            self.threads[k].stop()
 
     def flush(self, timeout=5.0):
         """Wait for the deform threads' posted frames and show them: afterwards every render mesh shows the last
@@ -439,9 +452,12 @@ class PreviewWriters:
                 continue
             ok = thread.flush(timeout) and ok
             done = thread.take()
-            if done is not None:
-                w.show(done)
-                self.shown[k] += 1
+            if done is not None and not self.deleted[k]:
+                try:
+                    w.show(done)
+                    self.shown[k] += 1
+                except ReferenceError:
+                    self._delete(k)
         return ok
 
     def stats(self):
@@ -461,9 +477,14 @@ class PreviewWriters:
         return all([t.stop() for t in self.threads if t is not None])
 
     def restore(self):
+        """End the threads, then put every render mesh back as it was shown at the start; one deleted meanwhile
+        is skipped (the others, and the head after them, are still restored)."""
         self.stop()
         for w, (co, muted) in zip(self.writers, self.saved):
-            me = w.dense.data
+            try:
+                me = w.dense.data
+            except ReferenceError:
+                continue            # deleted during the preview
             if w.key_block is not None:
                 w.key_block.points.foreach_set("co", co)
                 for name, mute in muted:

@@ -184,6 +184,22 @@ def test_a_failing_deform_thread_is_reported_naming_the_mesh_and_the_mesh_restor
     assert np.array_equal(points(dense), rest)
 
 
+@pytest.mark.parametrize("threaded", [False, True])
+def test_a_render_mesh_deleted_during_the_preview_is_left_out_and_the_rest_restored(skin, dense, threaded):
+    cage.bind_render_mesh(skin, dense)
+    skin_rest = points(skin).copy()
+    writers = cage.PreviewWriters(skin, threaded=threaded)
+    writers.write(skin_rest + np.float32(1e-3))
+    assert writers.flush()
+    bpy.data.objects.remove(dense)
+    writers.write(skin_rest + np.float32(2e-3))          # the mesh is gone: nothing to write, no error
+    writers.flush()
+    writers.write(skin_rest)
+    assert writers.deleted == [True]
+    assert writers.threads[0] is None if not threaded else not writers.threads[0]._thread.is_alive()
+    writers.restore()
+
+
 def test_bad_bindings_are_refused_with_the_objects_named(skin, dense):
     from mimetic.addon.scene import head_objects
 
