@@ -259,6 +259,8 @@ class DeformThread:
         self._work = np.empty((n, 3), np.float32)
         self._scratch = np.empty((n, 3), np.float32)
         self._back, self._ready, self._front = (np.empty((d, 3), np.float32) for _ in range(3))
+        # The caller's tag of the frame in each buffer (PreviewWriters counts its writes): what is shown is known.
+        self._inbox_tag = self._work_tag = self._ready_tag = self.shown_tag = self.posted_tag = -1
         self._pending = self._busy = self._fresh = self._stopping = False
         self.error = None
         self.submitted = self.deformed = self.dropped = 0
@@ -266,10 +268,12 @@ class DeformThread:
         self._thread = threading.Thread(target=self._run, name=f"mimetic-deform-{writer.dense.name}", daemon=True)
         self._thread.start()
 
-    def submit(self, cage):
-        """Post (n, 3) float32 cage positions, skin frame (copied; the caller may reuse its array)."""
+    def submit(self, cage, tag=-1):
+        """Post (n, 3) float32 cage positions, skin frame (copied; the caller may reuse its array), under the
+        caller's tag of the frame (shown_tag after the take that shows it)."""
         with self._cond:
             np.copyto(self._inbox, cage)
+            self._inbox_tag = self.posted_tag = tag
             if self._pending:
                 self.dropped += 1
             self._pending = True
@@ -284,6 +288,7 @@ class DeformThread:
             if not self._fresh:
                 return None
             self._front, self._ready = self._ready, self._front
+            self.shown_tag = self._ready_tag
             self._fresh = False
             return self._front
 
@@ -307,6 +312,7 @@ class DeformThread:
                 if self._stopping:
                     return
                 self._work, self._inbox = self._inbox, self._work
+                self._work_tag = self._inbox_tag
                 self._pending = False
                 self._busy = True
             t = time.perf_counter()
@@ -321,6 +327,7 @@ class DeformThread:
             t = time.perf_counter() - t
             with self._cond:
                 self._back, self._ready = self._ready, self._back
+                self._ready_tag = self._work_tag
                 self._fresh = True
                 self._busy = False
                 self.deformed += 1
@@ -380,7 +387,8 @@ class PreviewWriters:
     ones is not deformed again (a held key frame, still sliders). Large meshes (>= THREADED_VERTICES, or all with
     threaded=True; none with threaded=False) are deformed by a DeformThread: the main thread then only copies the
     newest finished positions into Blender, one display frame behind the skin while the thread keeps up, at a
-    lower rate (reported by stats) when it does not."""
+    lower rate (reported by stats) when it does not; write() returns how many frames behind, so that the preview
+    can show the jaw in step with it."""
 
     def __init__(self, skin, threaded=None):
         self.writers = [RenderMeshWriter(skin, d) for d in render_meshes(skin)]
@@ -388,6 +396,7 @@ class PreviewWriters:
         self.last = None                    # the cage positions last written or posted, (n, 3) float32
         self.shown = [0] * len(self.writers)
         self.deleted = [False] * len(self.writers)     # render meshes deleted during the preview
+        self.writes = 0                     # write() calls: the tag of each frame posted to a thread
         for w in self.writers:
             me = w.dense.data
             co = np.empty(3 * len(me.vertices), np.float32)
@@ -410,9 +419,12 @@ class PreviewWriters:
                 w.positions(np.zeros_like(w.cage))
 
     def write(self, cage):
-        """Show the render meshes for cage positions (n, 3) float32, skin frame (the skin's displayed frame)."""
+        """Show the render meshes for cage positions (n, 3) float32, skin frame (the skin's displayed frame).
+        Returns how many write() calls ago the frame the threaded meshes show was posted (0: in step; the most
+        behind of them), or None when no mesh is threaded or one has shown no frame yet."""
+        self.writes += 1
         if not self.writers:
-            return
+            return None
         changed = self.last is None or not np.array_equal(self.last, cage)
         if changed:
             if self.last is None:
@@ -436,7 +448,12 @@ class PreviewWriters:
                 self._delete(k)
                 continue
             if changed:
-                thread.submit(cage)
+                thread.submit(cage, self.writes)
+        live = [t for t, gone in zip(self.threads, self.deleted) if t is not None and not gone]
+        if not live or min(t.shown_tag for t in live) < 0:
+            return None
+        # A mesh that shows the last frame posted to it is in step (its cage has not moved since).
+        return max(0 if t.shown_tag == t.posted_tag else self.writes - t.shown_tag for t in live)
 
     def _delete(self, k):
         self.deleted[k] = True

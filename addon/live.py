@@ -8,6 +8,7 @@ restoring the skin's positions (bit for bit) and the transforms it moved — on 
 loads a file, undoes, or disables the extension (stop_all, from the handlers registered here).
 """
 
+import collections
 import time
 
 import numpy as np
@@ -55,6 +56,8 @@ class Applier:
         # Render meshes bound to the skin (addon.cage) follow it: written here, a large one deformed on a thread
         # of its own (numpy only) so that the main thread only copies it into Blender.
         self.render = PreviewWriters(skin, threaded=render_threads)
+        # The last frames' jaw rotations: the jaw is shown with the frame the threaded render meshes show.
+        self.recent = collections.deque(maxlen=8)
         self.jaw = head_objects(skin).get("MANDIBLE")
         self.saved_jaw = (tuple(self.jaw.rotation_euler), tuple(self.jaw.location), self.jaw.rotation_mode) \
             if self.jaw is not None else None
@@ -74,9 +77,12 @@ class Applier:
         else:
             self.mesh.attributes["position"].data.foreach_set("vector", flat)
         self.mesh.update()
-        self.render.write(self.buffer)
+        self.recent.append(float(params[0]))
+        behind = self.render.write(self.buffer)
+        # The teeth move with the lips: the jaw takes the frame the dense mesh shows (a frame late on its thread).
+        jaw = self.recent[-1 - min(behind, len(self.recent) - 1)] if behind else params[0]
         if self.jaw is not None:
-            self.jaw.rotation_euler[0] = float(params[0])
+            self.jaw.rotation_euler[0] = float(jaw)
         if params[2] or params[3] or params[4] or self.head_motion:
             self.head_motion = True
             self._head(params[2:5])

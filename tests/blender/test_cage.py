@@ -151,6 +151,8 @@ def test_the_deform_thread_shows_what_the_main_thread_computes_and_skips_unchang
 
     threaded = cage.PreviewWriters(skin, threaded=True)
     try:
+        assert threaded.write(frames[0]) is None            # nothing shown yet
+        threaded.flush()
         for k, c in enumerate(frames):
             threaded.write(c)
             # Whatever it shows is one of the frames posted so far, bit for bit the synchronous result.
@@ -159,8 +161,14 @@ def test_the_deform_thread_shows_what_the_main_thread_computes_and_skips_unchang
             assert threaded.flush()
         threaded.flush()
         assert np.array_equal(points(dense), expect[-1])
+        # How many writes ago the shown frame was posted (the preview shows the jaw with it): in step once flushed
+        # and still; right after a new frame is posted (the take precedes the post), the shown one is from two
+        # writes ago (the still one between).
+        assert threaded.write(frames[-1]) == 0
+        assert threaded.write(frames[0]) == 2
+        assert threaded.flush() and threaded.write(frames[0]) == 0
         s = threaded.stats()
-        assert s["dense_threaded"] == 1 and s["dense_shown"] == len(frames) and s["dense_dropped"] == 0
+        assert s["dense_threaded"] == 1 and s["dense_shown"] == len(frames) + 1 and s["dense_dropped"] == 0
         assert s["dense_deform_ms"] > 0
     finally:
         threaded.restore()
