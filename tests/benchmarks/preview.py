@@ -267,6 +267,7 @@ def main(args):
         m, b = report["igea"]["medians"]["thread"], report["igea"]["bake"]
         report["targets"].update({
             "Igea, dense shown: main thread <= 4 ms per frame (median)": m["main_ms_per_frame"] <= 4.0,
+            "Igea, dense shown: main thread <= 4 ms per frame (p95)": m["main_ms_p95"] <= 4.0,
             "Igea, dense shown: display_fps >= 60": m["display_fps"] >= 59.0,
             # Real time: the display never held a frame for want of a key frame while the line played (S is
             # paced by the ring, so its key frames/s is ~30 when it keeps up).
