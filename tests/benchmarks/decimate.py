@@ -4,7 +4,8 @@ Both shared scans (../shared/data/heads: Igea 268k triangles, closed; Lee Perry-
 openings), read with core.io.scan.load_scan into the head frame in metres, decimated to 1k, 2k, 3.5k and 8k
 triangles side by side in the same run by
 - Mimetic: core.geometry.decimation.decimate with its defaults ("mimetic"), and with the eye/mouth weight field of
-  core.geometry.decimation.feature_weights ("mimetic+features"); a run bounded only by --max-error-mm 0.9
+  core.geometry.decimation.feature_weights ("mimetic+features"), and without its steering bound, the quadrics'
+  order alone ("mimetic-qem", steer=False); a run bounded only by --max-error-mm 0.9
   ("mimetic bound"); and a sweep of its angle floor (min_angle_deg) at 3.5k on Igea;
 - Blender's Decimate modifier (collapse, ratio = target / input triangles) through the bpy wheel: seconds of the
   modifier's evaluation alone, and of the whole round trip (mesh built with foreach_set, modifier added, depsgraph
@@ -52,7 +53,7 @@ SIZES = (1000, 2000, 3500, 8000)
 TARGET_SIZE = 3500
 SWEEP_ANGLES = (0.0, 10.0, 15.0, 20.0, 25.0, 30.0)
 REPEATS = 3
-TOOLS = ("mimetic", "mimetic+features", "blender", "fast")
+TOOLS = ("mimetic", "mimetic+features", "mimetic-qem", "blender", "fast")
 # Eye and lip corners: the points the eye/mouth density is measured around (and Mimetic's weight field centred on).
 FEATURES = ("eye_inner_L", "eye_inner_R", "eye_outer_L", "eye_outer_R", "lip_corner_L", "lip_corner_R")
 FEATURE_RADIUS_M = 0.02         # quality_report's own default radius, so the weights cover what is measured
@@ -217,6 +218,8 @@ def run_tool(tool, scan, triangles):
         return fast_decimate(scan, triangles)
     if tool == "blender":
         return blender_decimate(scan, triangles)
+    if tool == "mimetic-qem":
+        return mimetic_decimate(scan, triangles, steer=False)
     return mimetic_decimate(scan, triangles, features=tool == "mimetic+features")
 
 
@@ -226,7 +229,7 @@ def available(tools):
 
     ok, missing = [], {}
     modules = {"mimetic": "mimetic.core.geometry.decimation", "mimetic+features": "mimetic.core.geometry.decimation",
-               "blender": "bpy", "fast": "fast_simplification"}
+               "mimetic-qem": "mimetic.core.geometry.decimation", "blender": "bpy", "fast": "fast_simplification"}
     for tool in tools:
         try:
             importlib.import_module(modules[tool])
