@@ -55,8 +55,10 @@ _RETRY_TIGHTEN = 0.95
 # (0.25 mm apart), to catch the peaks of the distance between the samples.
 _HOT_FRACTION = 0.8
 _HOT_PER_MM2 = 16.0
-# Verification failures are rerun at most this many times (the last one tracks every verification point).
-_MAX_RETRIES = 2
+# Verification failures are rerun at most this many times: tracking the verification points beyond these fractions
+# of the bound, then (the last one, rarely needed) every verification point.
+_MAX_RETRIES = 3
+_NEAR_FRACTIONS = (0.8, 0.6)
 # Boundary constraint planes weigh this much per squared metre of boundary edge (G&H §6.1 use a large penalty; the
 # plane quadrics weigh their face's area, so this keeps boundaries about ten times stiffer than the surface).
 _BOUNDARY_WEIGHT = 10.0
@@ -84,11 +86,12 @@ _FIT_ITERATIONS = 4
 _FIT_POINTS_PER_FACE = 1000
 # Steering a count without a bound (decimate's steer): the bound starts at this fraction of the edge of an even
 # mesh at the target count and grows by this factor whenever no collapse fits under it; it is kept on this many
-# points per target face.
+# points per target face, or as many as this work (points times collapses) allows.
 _STEER_START = 0.03
 _STEER_EDGE_CAP = 3.0
 _STEER_RELAX = 1.1
 _STEER_POINTS_PER_FACE = 10
+_STEER_WORK = 3e9
 # Steps of the walk that finds a point's nearest face again between fitting rounds.
 _WALK_STEPS = 3
 _FIT_SPRING = 0.03
@@ -501,16 +504,30 @@ def _push_ring(u, V, Q, bnd, W, F, vhead, cnext, fdead, stamp, H, size, kbuf, kb
 
 
 @_kernel
-def _points_fit(old, nold, nnew, nv, V, p, a, P, phead, pnext, bound2, scratch, best, bestd):
+def _points_fit(old, nold, nnew, nv, V, p, a, P, phead, pnext, bound2, scratch, best, bestd, moves, keep, pbound,
+                fgrow):
     """Whether every tracked point on faces old[:nold] is within the bound of one of the faces nv[:nnew] (vertex
-    triples, with vertex a at p); fills scratch with those points, best with each one's nearest new face (its slot)
-    and bestd with the squared distance to it. Returns the number of points, or -1 when one is too far."""
+    triples, with vertex a at p); fills scratch with those points, best with each one's new face (its slot) and
+    bestd with the squared distance to it (or a bound on it). A point whose own bound (pbound + fgrow of its face) plus
+    its face's move moves[i] stays within the bound is not measured: it goes to slot keep[i] (its face, or the one
+    its face shrinks onto) with that sum; moves[i] = inf measures them all. Returns the number of points, or -1
+    when one is too far."""
     k = 0
     guess = 0
     quick2 = 0.25 * bound2
+    bound = math.sqrt(bound2)
     for i in range(nold):
         j = phead[old[i]]
+        base = fgrow[old[i]] + moves[i]
         while j >= 0:
+            bj = pbound[j] + base
+            if bj <= bound:
+                scratch[k] = j
+                best[k] = keep[i]
+                bestd[k] = bj * bj
+                k += 1
+                j = pnext[j]
+                continue
             x = _pt(P, j)
             # Neighbouring points of a list usually share a face: try the last one's first, and keep it when it is
             # well inside the bound (any face within the bound keeps the guarantee; the nearest is only tidier).
@@ -551,14 +568,16 @@ def _points_fit(old, nold, nnew, nv, V, p, a, P, phead, pnext, bound2, scratch, 
 
 
 @_kernel
-def _reassign(measured, nmeasured, newf, npts, scratch, best, bestd, phead, ptail, pnext, emax):
-    """Move the points _points_fit measured (those of faces measured[:nmeasured]) onto their nearest new faces
-    (newf[best]); the measured faces start from an empty list, and a face's emax grows to its points' distances."""
+def _reassign(measured, nmeasured, newf, npts, scratch, best, bestd, phead, ptail, pnext, emax, pbound, fgrow):
+    """Move the points _points_fit measured (those of faces measured[:nmeasured]) onto their new faces
+    (newf[best]); the measured faces start from an empty list, and a face's emax grows to its points' distances.
+    A point's bound is pbound + fgrow of its face: the measured faces start again from fgrow 0."""
     for i in range(nmeasured):
         f = measured[i]
         phead[f] = -1
         ptail[f] = -1
         emax[f] = 0.0
+        fgrow[f] = 0.0
     for i in range(npts):
         j = scratch[i]
         f = newf[best[i]]
@@ -566,7 +585,9 @@ def _reassign(measured, nmeasured, newf, npts, scratch, best, bestd, phead, ptai
         if phead[f] < 0:
             ptail[f] = j
         phead[f] = j
-        emax[f] = max(emax[f], math.sqrt(bestd[i]))
+        d = math.sqrt(bestd[i])
+        pbound[j] = d - fgrow[f]
+        emax[f] = max(emax[f], d)
 
 
 @_kernel
@@ -614,6 +635,10 @@ def _collapse_kernel(V, F, W, target_faces, bound2, max_edge2, min_angle, cos_li
         phead[f] = j
     # emax[f]: an upper bound on the distance from each point assigned to face f to the current surface.
     emax = np.zeros(m)
+    # pbound[j] + fgrow[f]: an upper bound on the distance from point j to its face f (fgrow[f] sums the moves of f
+    # since its points were last measured), so a face's points near the bound are measured and the rest are not.
+    pbound = np.zeros(npts)
+    fgrow = np.zeros(m)
     bound = math.sqrt(bound2) if bound2 >= 0.0 else np.inf
     relaxed_at = 0
     scratch = np.empty(npts, np.int64)
@@ -630,6 +655,8 @@ def _collapse_kernel(V, F, W, target_faces, bound2, max_edge2, min_angle, cos_li
     sb = np.empty(2 * _RING, np.int64)
     old = np.empty(2 * _RING, np.int64)
     exactf = np.empty(2 * _RING, np.int64)
+    emoves = np.empty(2 * _RING)
+    ekeep = np.empty(2 * _RING, np.int64)
     newf = np.empty(2 * _RING, np.int64)
     nv = np.empty((2 * _RING, 3), np.int64)
     cap = 4 * m + 16
@@ -866,11 +893,21 @@ def _collapse_kernel(V, F, W, target_faces, bound2, max_edge2, min_angle, cos_li
                 hb = F[f, 0] == b or F[f, 1] == b or F[f, 2] == b
                 move = max(da, db) if ha and hb else (da if ha else db)
                 if emax[f] + move > bound:
+                    # Its points go to the face itself, or (on the edge) to the surviving face on its far side.
+                    c = F[f, 0] + F[f, 1] + F[f, 2] - a - b if ha and hb else -1
+                    slot = 0
+                    for t in range(nnew):
+                        if (newf[t] == f) if c < 0 else (nv[t, 0] == c or nv[t, 1] == c or nv[t, 2] == c):
+                            slot = t
+                            break
                     exactf[nexact] = f
+                    emoves[nexact] = move
+                    ekeep[nexact] = slot
                     nexact += 1
             npt = 0
             if nexact:
-                npt = _points_fit(exactf, nexact, nnew, nv, V, p, a, P, phead, pnext, bound2, scratch, best, bestd)
+                npt = _points_fit(exactf, nexact, nnew, nv, V, p, a, P, phead, pnext, bound2, scratch, best, bestd,
+                                  emoves, ekeep, pbound, fgrow)
                 if npt < 0:
                     bound_rejections += 1
                     dirty[a] = True
@@ -880,8 +917,9 @@ def _collapse_kernel(V, F, W, target_faces, bound2, max_edge2, min_angle, cos_li
                 f = newf[t]
                 ha = F[f, 0] == a or F[f, 1] == a or F[f, 2] == a
                 emax[f] += da if ha else db
+                fgrow[f] += da if ha else db
             if nexact:
-                _reassign(exactf, nexact, newf, npt, scratch, best, bestd, phead, ptail, pnext, emax)
+                _reassign(exactf, nexact, newf, npt, scratch, best, bestd, phead, ptail, pnext, emax, pbound, fgrow)
             for i in range(nold):
                 f = old[i]
                 if phead[f] < 0:
@@ -899,6 +937,12 @@ def _collapse_kernel(V, F, W, target_faces, bound2, max_edge2, min_angle, cos_li
                         break
                 if r < 0:
                     continue                      # cannot happen: the link condition keeps a face on side (p, c)
+                # Their bounds are now against r's fgrow.
+                shift = fgrow[f] + max(da, db) - fgrow[r]
+                j = phead[f]
+                while j >= 0:
+                    pbound[j] += shift
+                    j = pnext[j]
                 pnext[ptail[f]] = phead[r]
                 if phead[r] < 0:
                     ptail[r] = ptail[f]
@@ -952,25 +996,32 @@ def _collapse_kernel(V, F, W, target_faces, bound2, max_edge2, min_angle, cos_li
                                      sa)
     if live <= target_faces:
         stop = 0
-    elif stop == 2 and bound_rejections > 0:
-        stop = 1
-    return fdead, vdead, live, stop, phead, ptail, pnext, emax, bound_rejections, bound
+    elif stop == 2 and bound_rejections > relaxed_at:
+        stop = 1                                  # (a steering bound that relaxed since is not what stopped it)
+    for f in range(m):
+        j = phead[f]
+        while j >= 0:
+            pbound[j] += fgrow[f]
+            j = pnext[j]
+    return fdead, vdead, live, stop, phead, ptail, pnext, emax, bound_rejections, bound, pbound
 
 
 @_kernel
 def _point_buffers(npts, bound2):
-    """Whether npts tracked points are checked against the bound bound2, and _points_fit's work arrays for them."""
+    """Whether npts tracked points are checked against the bound bound2, and _points_fit's work arrays for them
+    (with moves of inf: every point measured)."""
     n = max(npts, 1)
-    return npts > 0 and bound2 >= 0.0, np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n)
+    return (npts > 0 and bound2 >= 0.0, np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n),
+            np.full(_RING, np.inf), np.zeros(_RING, np.int64))
 
 
 @_kernel
-def _flip_kernel(V, F, fdead, P, phead, ptail, pnext, emax, bound2, cos_limit, cos_dihedral, passes, gain,
-                 max_edge2):
+def _flip_kernel(V, F, fdead, P, phead, ptail, pnext, emax, pbound, fgrow, bound2, cos_limit, cos_dihedral, passes,
+                 gain, max_edge2):
     """Flip interior edges where that raises the smaller minimum angle of the two faces by more than gain, keeping
     normals within the limit and, when bound2 >= 0, every tracked point within the bound. Returns flips done."""
     m = F.shape[0]
-    track, scratch, best, bestd = _point_buffers(P.shape[0], bound2)
+    track, scratch, best, bestd, every, keep = _point_buffers(P.shape[0], bound2)
     # Face across each side: rebuilt per pass from a hash of directed edges sorted by their first vertex.
     flips = 0
     old = np.empty(2, np.int64)
@@ -1047,10 +1098,11 @@ def _flip_kernel(V, F, fdead, P, phead, ptail, pnext, emax, bound2, cos_limit, c
                 nv[1, 0], nv[1, 1], nv[1, 2] = d, b, c
                 npt = 0
                 if track:
-                    npt = _points_fit(old, 2, 2, nv, V, pa, -1, P, phead, pnext, bound2, scratch, best, bestd)
+                    npt = _points_fit(old, 2, 2, nv, V, pa, -1, P, phead, pnext, bound2, scratch, best, bestd,
+                                      every, keep, pbound, fgrow)
                     if npt < 0:
                         continue
-                    _reassign(old, 2, newf, npt, scratch, best, bestd, phead, ptail, pnext, emax)
+                    _reassign(old, 2, newf, npt, scratch, best, bestd, phead, ptail, pnext, emax, pbound, fgrow)
                 F[f, 0], F[f, 1], F[f, 2] = a, d, c
                 F[g, 0], F[g, 1], F[g, 2] = d, b, c
                 done += 1
@@ -1063,7 +1115,7 @@ def _flip_kernel(V, F, fdead, P, phead, ptail, pnext, emax, bound2, cos_limit, c
 
 @_kernel
 def _fit_sweep(V, F, fixed, vstart, vfaces, pstart, porder, P, B, min_angle, cos_limit, spring, TP, phead, ptail,
-               pnext, emax, bound2, max_edge2):
+               pnext, emax, pbound, fgrow, bound2, max_edge2):
     """One Gauss-Seidel sweep of the fitting step (Hoppe et al. 1993, E_dist with the projections held): each free
     vertex moves to the least-squares position of the fit points P (q, 3) on its faces, each at barycentric B (q, 3)
     of its face (porder[pstart[f]:pstart[f + 1]] lists face f's points), plus a tangential spring of relative
@@ -1073,7 +1125,7 @@ def _fit_sweep(V, F, fixed, vstart, vfaces, pstart, porder, P, B, min_angle, cos
     nring_max = _RING
     ring = np.empty(nring_max, np.int64)
     nv = np.empty((nring_max, 3), np.int64)
-    track, scratch, best, bestd = _point_buffers(TP.shape[0], bound2)
+    track, scratch, best, bestd, every, keep = _point_buffers(TP.shape[0], bound2)
     moved = 0
     for v in range(V.shape[0]):
         if fixed[v]:
@@ -1145,10 +1197,11 @@ def _fit_sweep(V, F, fixed, vstart, vfaces, pstart, porder, P, B, min_angle, cos
         if not ok:
             continue
         if track:
-            npt = _points_fit(ring, nr, nr, nv, V, p, v, TP, phead, pnext, bound2, scratch, best, bestd)
+            npt = _points_fit(ring, nr, nr, nv, V, p, v, TP, phead, pnext, bound2, scratch, best, bestd, every,
+                              keep, pbound, fgrow)
             if npt < 0:
                 continue
-            _reassign(ring, nr, ring, npt, scratch, best, bestd, phead, ptail, pnext, emax)
+            _reassign(ring, nr, ring, npt, scratch, best, bestd, phead, ptail, pnext, emax, pbound, fgrow)
         V[v, 0], V[v, 1], V[v, 2] = p
         moved += 1
     return moved
@@ -1350,7 +1403,7 @@ def _fit(V, faces, fit_points, min_angle, cos_limit, tracked, bound2, max_edge2)
     vstart = np.zeros(n + 1, np.int64)
     np.cumsum(np.bincount(flat, minlength=n), out=vstart[1:])
     fixed = _boundary_vertices(faces, n)
-    tp, phead, ptail, pnext, emax = tracked
+    tp, phead, ptail, pnext, emax, pbound, fgrow = tracked
     if len(fit_points) > _FIT_POINTS_PER_FACE * m:
         # Far more points than the faces need to be placed: a subset (the same one every call).
         pick = np.random.default_rng(3).choice(len(fit_points), _FIT_POINTS_PER_FACE * m, replace=False)
@@ -1370,7 +1423,8 @@ def _fit(V, faces, fit_points, min_angle, cos_limit, tracked, bound2, max_edge2)
         pstart = np.zeros(m + 1, np.int64)
         np.cumsum(np.bincount(face, minlength=m), out=pstart[1:])
         moves += int(_fit_sweep(V, faces, fixed, vstart, vfaces, pstart, porder, fit_points, B, min_angle,
-                                cos_limit, _FIT_SPRING, tp, phead, ptail, pnext, emax, bound2, max_edge2))
+                                cos_limit, _FIT_SPRING, tp, phead, ptail, pnext, emax, pbound, fgrow, bound2,
+                                max_edge2))
     return moves
 
 
@@ -1386,7 +1440,7 @@ def _run(v, f, w, target, bound_m, max_edge_m, min_angle_deg, max_normal_deg, po
     min_angle = -1.0 if min_angle_deg is None else math.radians(min_angle_deg)
     cos_limit = -2.0 if max_normal_deg is None else math.cos(math.radians(max_normal_deg))
     sweep_faces = int(_SWEEP_UNTIL * target) if target else int(_SWEEP_UNTIL_FRACTION * len(F))
-    fdead, _, _, stop, phead, ptail, pnext, emax, rejected, bound_end = _collapse_kernel(
+    fdead, _, _, stop, phead, ptail, pnext, emax, rejected, bound_end, pbound = _collapse_kernel(
         V, F, W, int(target), bound2, max_edge2, min_angle, cos_limit, points, point_faces, _BOUNDARY_WEIGHT,
         sweep_faces, _SWEEP_FRACTION, relax)
     if bound_m is not None:
@@ -1398,7 +1452,7 @@ def _run(v, f, w, target, bound_m, max_edge_m, min_angle_deg, max_normal_deg, po
     alive = ~fdead
     faces = np.ascontiguousarray(F[alive])
     tracked = (points, np.ascontiguousarray(phead[alive]), np.ascontiguousarray(ptail[alive]), pnext,
-               np.ascontiguousarray(emax[alive]))
+               np.ascontiguousarray(emax[alive]), pbound, np.zeros(int(alive.sum())))
     no_dead = np.zeros(len(faces), np.bool_)
     flips = _flip_kernel(V, faces, no_dead, *tracked, bound2, cos_limit, cos_dihedral, _FLIP_PASSES, _FLIP_GAIN,
                          max_edge2)
@@ -1476,7 +1530,8 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, *, triangles: int | None =
             # triangles there from growing long.
             max_edge_m = _STEER_EDGE_CAP * even_edge
         relax = _STEER_RELAX
-        keep = min(len(points), _STEER_POINTS_PER_FACE * target)
+        # Its work grows with points times collapses: a small mesh keeps them all, a large one a subset.
+        keep = min(len(points), max(_STEER_POINTS_PER_FACE * target, int(_STEER_WORK / max(len(f) - target, 1))))
         pick = np.sort(np.random.default_rng(4).choice(len(points), keep, replace=False))
         points, point_faces = points[pick], point_faces[pick]
     elif bound_m is None:
@@ -1519,7 +1574,8 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, *, triangles: int | None =
         # the last retry tracks every verification point, which makes the verification hold by construction.
         retries += 1
         assert bound_m is not None and dense is not None
-        near = err.distances > 0.8 * bound_m if retries < _MAX_RETRIES else np.ones(len(dense[0]), bool)
+        near = (err.distances > _NEAR_FRACTIONS[retries - 1] * bound_m if retries < _MAX_RETRIES
+                else np.ones(len(dense[0]), bool))
         points = np.concatenate([points, dense[0][near]])
         point_faces = np.concatenate([point_faces, dense[1][near]])
         # What lies between the tracked points exceeded the margin once: leave it more room.
@@ -1541,7 +1597,7 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, *, triangles: int | None =
                            f"{err.max_mm:.3f} mm after {retries} reruns)")
     if retries:
         report["note"] = (f"the first run's verified error exceeded {max_error_mm} mm between the tracked points; "
-                          + ("rerun tracking the dense points near the bound" if retries == 1 else
+                          + ("rerun tracking the dense points near the bound" if retries < _MAX_RETRIES else
                              "rerun tracking the dense points near the bound, then all of them"))
     return Decimation(out_v, out_f, report)
 
