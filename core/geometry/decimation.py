@@ -506,12 +506,12 @@ def _push_ring(u, V, Q, bnd, W, F, vhead, cnext, fdead, stamp, H, size, kbuf, kb
 @_kernel
 def _points_fit(old, nold, nnew, nv, V, p, a, P, phead, pnext, bound2, scratch, best, bestd, moves, keep, pbound,
                 fgrow):
-    """Whether every tracked point on faces old[:nold] is within the bound of one of the faces nv[:nnew] (vertex
-    triples, with vertex a at p); fills scratch with those points, best with each one's new face (its slot) and
-    bestd with the squared distance to it (or a bound on it). A point whose own bound (pbound + fgrow of its face) plus
-    its face's move moves[i] stays within the bound is not measured: it goes to slot keep[i] (its face, or the one
-    its face shrinks onto) with that sum; moves[i] = inf measures them all. Returns the number of points, or -1
-    when one is too far."""
+    """Whether every tracked point on faces old[:nold] (P (q, 4): position and weight; a point's bound is the bound
+    over its weight) is within its bound of one of the faces nv[:nnew] (vertex triples, with vertex a at p); fills
+    scratch with those points, best with each one's new face (its slot) and bestd with the squared distance to it
+    (or a bound on it). A point whose own bound (pbound + fgrow of its face) plus its face's move moves[i] stays
+    within its bound is not measured: it goes to slot keep[i] (its face, or the one its face shrinks onto) with that
+    sum; moves[i] = inf measures them all. Returns the number of points, or -1 when one is too far."""
     k = 0
     guess = 0
     quick2 = 0.25 * bound2
@@ -521,7 +521,9 @@ def _points_fit(old, nold, nnew, nv, V, p, a, P, phead, pnext, bound2, scratch, 
         base = fgrow[old[i]] + moves[i]
         while j >= 0:
             bj = pbound[j] + base
-            if bj <= bound:
+            # A weighted point (P[j, 3] > 1, decimate's weights) must stay that many times nearer.
+            wj = P[j, 3]
+            if bj * wj <= bound:
                 scratch[k] = j
                 best[k] = keep[i]
                 bestd[k] = bj * bj
@@ -536,7 +538,7 @@ def _points_fit(old, nold, nnew, nv, V, p, a, P, phead, pnext, bound2, scratch, 
             c2 = nv[guess, 2]
             d2 = _triangle_d2(x, p if c0 == a else _pt(V, c0), p if c1 == a else _pt(V, c1),
                               p if c2 == a else _pt(V, c2))
-            if d2 <= quick2:
+            if d2 * wj * wj <= quick2:
                 scratch[k] = j
                 best[k] = guess
                 bestd[k] = d2
@@ -556,7 +558,7 @@ def _points_fit(old, nold, nnew, nv, V, p, a, P, phead, pnext, bound2, scratch, 
                 if d2 < dmin:
                     dmin = d2
                     bi = t
-            if dmin > bound2:
+            if dmin * wj * wj > bound2:
                 return -1
             scratch[k] = j
             best[k] = bi
@@ -639,6 +641,10 @@ def _collapse_kernel(V, F, W, target_faces, bound2, max_edge2, min_angle, cos_li
     # since its points were last measured), so a face's points near the bound are measured and the rest are not.
     pbound = np.zeros(npts)
     fgrow = np.zeros(m)
+    # The largest point weight (P[:, 3]): a face whose stored bound times it stays within the bound needs no look.
+    pmax = 1.0
+    for j in range(npts):
+        pmax = max(pmax, P[j, 3])
     bound = math.sqrt(bound2) if bound2 >= 0.0 else np.inf
     relaxed_at = 0
     scratch = np.empty(npts, np.int64)
@@ -892,7 +898,7 @@ def _collapse_kernel(V, F, W, target_faces, bound2, max_edge2, min_angle, cos_li
                 ha = F[f, 0] == a or F[f, 1] == a or F[f, 2] == a
                 hb = F[f, 0] == b or F[f, 1] == b or F[f, 2] == b
                 move = max(da, db) if ha and hb else (da if ha else db)
-                if emax[f] + move > bound:
+                if (emax[f] + move) * pmax > bound:
                     # Its points go to the face itself, or (on the edge) to the surviving face on its far side.
                     c = F[f, 0] + F[f, 1] + F[f, 2] - a - b if ha and hb else -1
                     slot = 0
@@ -1440,6 +1446,10 @@ def _run(v, f, w, target, bound_m, max_edge_m, min_angle_deg, max_normal_deg, po
     min_angle = -1.0 if min_angle_deg is None else math.radians(min_angle_deg)
     cos_limit = -2.0 if max_normal_deg is None else math.cos(math.radians(max_normal_deg))
     sweep_faces = int(_SWEEP_UNTIL * target) if target else int(_SWEEP_UNTIL_FRACTION * len(F))
+    # The points with their weights: a steering bound is that many times tighter where the weights ask for more
+    # resolution (the square root: the weights multiply a squared distance).
+    points = np.column_stack([points, np.sqrt(w[f[point_faces]].max(axis=1)) if relax > 1.0 and len(points)
+                              else np.ones(len(points))])
     fdead, _, _, stop, phead, ptail, pnext, emax, rejected, bound_end, pbound = _collapse_kernel(
         V, F, W, int(target), bound2, max_edge2, min_angle, cos_limit, points, point_faces, _BOUNDARY_WEIGHT,
         sweep_faces, _SWEEP_FRACTION, relax)
