@@ -1,0 +1,413 @@
+"""Left/right symmetric decimation: a cage whose triangulation is its own mirror image across the plane x = x0 of
+the head frame (+X the subject's left), so that left and right get the same resolution and the same triangles
+(issue 11, "optional left/right symmetry"; paper §3.1 decimation).
+
+The mesh is cut exactly along the plane (crossing triangles split at interpolated points on it, after vertices
+within a tiny tolerance are snapped onto it, so no slivers are left beside the cut) and the x >= x0 half is
+decimated by core.geometry.decimation.decimate to half the triangles. The cut is an open boundary there, and
+decimate keeps boundary vertices on their boundary polyline (collapses slide along it, the fitting leaves them
+alone), so the seam stays in the plane; it is snapped onto it exactly. The half is then mirrored (winding reversed)
+and welded along the seam, which makes the topology exactly mirror-symmetric. A scan is never exactly symmetric, so
+each mirrored vertex is then moved onto the original's right side: to the closest point of the original surface plus
+its left twin's own offset from the surface, mirrored (the decimation places vertices slightly off the surface to
+balance the chords; the twin's offset keeps that balance). A move that would fold a face or sharpen it past its twin
+is scaled back. The result is verified like decimate's, one-sided from dense area-uniform samples of the ORIGINAL
+whole mesh (core.geometry.surface_error); with a bound given, a violation reruns the half with a tighter bound and
+finally raises MimeticError.
+"""
+
+import math
+import time
+from typing import Any
+
+import numpy as np
+
+from ..errors import MimeticError
+from .decimation import Decimation, decimate, feature_weights
+from .mesh import edges_with_counts, face_normals, manifold_problems
+from .mesh_quality import min_angles_deg, quality_report
+from .proximity import build_bvh, closest_points
+from .surface_error import distance_to_surface, sample_surface
+
+# Vertices closer to the plane than this fraction of the median edge (and never more than _SNAP_MAX_M) are moved
+# onto it before cutting: a crossing point that close to a corner would leave a sliver.
+_SNAP_FRACTION = 0.01
+_SNAP_MAX_M = 1e-5
+# A seam vertex of the decimated half further than this from the plane means decimate moved the boundary.
+_SEAM_TOLERANCE_M = 1e-7
+# Reruns of the half with a tighter bound when the whole misses it (the last verified error sets the tightening).
+_MAX_RETRIES = 2
+_RETRY_SAFETY = 0.97
+# A moved right-side face may turn at most this far from its left twin (mirrored), and its minimum angle may fall
+# to no less than this fraction of the twin's; beyond, the moves of its corners are scaled back (halved, then zero).
+_MAX_TURN_DEG = 60.0
+_MIN_ANGLE_KEPT = 0.5
+_BACKOFF_STEPS = 6
+# A rerun multiplies the half's collapse weights by up to this gain within two mean edges of the result around the
+# mirror images of the original's points beyond this fraction of the bound.
+_HOT_FRACTION = 0.8
+_HOT_GAIN = 8.0
+# The right side's fitting: rounds, the Jacobi step's damping, and samples per mm^2 of the original's right side.
+_FIT_ITERATIONS = 4
+_FIT_DAMPING = 0.7
+_FIT_PER_MM2 = 0.5
+
+
+def _mirror(points: np.ndarray, x0: float) -> np.ndarray:
+    out = np.array(points, dtype=np.float64, copy=True)
+    out[..., 0] = 2.0 * x0 - out[..., 0]
+    return out
+
+
+def split_at_plane(vertices: np.ndarray, faces: np.ndarray, x0: float,
+                   snap_m: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The part of a triangle mesh on the side x >= x0 of the plane x = x0, cut exactly along the plane.
+
+    vertices: (n, 3) float64 metres. faces: (m, 3) int, counter-clockwise. x0: metres. snap_m: vertices within this
+    distance of the plane are moved onto it first (metres; default 1% of the median edge, at most 0.01 mm), so that
+    no crossing point falls next to a corner. A triangle crossing the plane is cut at the points where its edges
+    cross it (one point per edge, shared by both faces of the edge); its x >= x0 piece is kept (a quadrilateral split
+    along the diagonal that gives the larger minimum angle). Faces lying in the plane are dropped.
+    Returns (vertices (k, 3) float64 metres, faces (t, 3) int64 with the input's orientation, ends (k, 2) int64 and
+    t (k,) float64: vertex i is (1 - t) vertices[ends[i, 0]] + t vertices[ends[i, 1]] of the snapped input, so
+    per-vertex data interpolates the same way). Raises MimeticError when no face lies on that side.
+    """
+    v = np.array(vertices, dtype=np.float64, copy=True)
+    f = np.asarray(faces, dtype=np.int64)
+    if len(f) == 0:
+        raise MimeticError("plane split: the mesh has no faces")
+    if snap_m is None:
+        edges, _ = edges_with_counts(f)
+        median = float(np.median(np.linalg.norm(v[edges[:, 0]] - v[edges[:, 1]], axis=1)))
+        snap_m = min(_SNAP_FRACTION * median, _SNAP_MAX_M)
+    s = v[:, 0] - x0
+    near = np.abs(s) <= snap_m
+    v[near, 0] = x0
+    s[near] = 0.0
+    sign = np.sign(s).astype(np.int64)
+    sf = sign[f]
+    has_pos = (sf > 0).any(axis=1)
+    has_neg = (sf < 0).any(axis=1)
+    whole = f[has_pos & ~has_neg]
+    cut = f[has_pos & has_neg]
+    n = len(v)
+    # One new vertex per crossed edge, shared by its two faces.
+    ea = np.concatenate([cut[:, [0, 1]], cut[:, [1, 2]], cut[:, [2, 0]]])
+    crossing = sign[ea[:, 0]] * sign[ea[:, 1]] < 0
+    lo = ea[crossing].min(axis=1)
+    hi = ea[crossing].max(axis=1)
+    keys, first = np.unique(lo * n + hi, return_index=True)
+    e_lo, e_hi = lo[first], hi[first]
+    t = s[e_lo] / (s[e_lo] - s[e_hi])
+    new = v[e_lo] + t[:, None] * (v[e_hi] - v[e_lo])
+    new[:, 0] = x0
+
+    def point(a, b):
+        return n + np.searchsorted(keys, np.minimum(a, b) * n + np.maximum(a, b))
+
+    all_v = np.concatenate([v, new])
+    pieces = [whole]
+    # Rotate each cut face so that its lone corner (the one whose sign no other corner shares) comes first.
+    for pattern in ((1, -1, -1), (-1, 1, 1), (0, 1, -1), (0, -1, 1)):
+        for r in range(3):
+            rot = np.roll(cut, -r, axis=1)
+            sel = rot[(sign[rot] == pattern).all(axis=1)]
+            if len(sel) == 0:
+                continue
+            a, b, c = sel[:, 0], sel[:, 1], sel[:, 2]
+            if pattern == (1, -1, -1):
+                pieces.append(np.column_stack([a, point(a, b), point(a, c)]))
+            elif pattern == (0, 1, -1):
+                pieces.append(np.column_stack([a, b, point(b, c)]))
+            elif pattern == (0, -1, 1):
+                pieces.append(np.column_stack([a, point(b, c), c]))
+            else:
+                ab, ca = point(a, b), point(c, a)
+                one = (np.column_stack([ab, b, c]), np.column_stack([ab, c, ca]))
+                two = (np.column_stack([ab, b, ca]), np.column_stack([b, c, ca]))
+                q1 = np.minimum(min_angles_deg(all_v, one[0]), min_angles_deg(all_v, one[1]))
+                q2 = np.minimum(min_angles_deg(all_v, two[0]), min_angles_deg(all_v, two[1]))
+                better = q1 >= q2
+                pieces.append(np.concatenate([one[0][better], one[1][better], two[0][~better], two[1][~better]]))
+    half = np.concatenate(pieces)
+    if len(half) == 0:
+        raise MimeticError(f"plane split: no part of the mesh lies on the side x >= {x0 * 1e3:.3f} mm")
+    ends = np.concatenate([np.column_stack([np.arange(n), np.arange(n)]), np.column_stack([e_lo, e_hi])])
+    tt = np.concatenate([np.zeros(n), t])
+    used = np.zeros(len(all_v), bool)
+    used[half.ravel()] = True
+    remap = np.cumsum(used) - 1
+    return all_v[used], remap[half], ends[used], tt[used]
+
+
+def symmetry_plane_x(vertices: np.ndarray, faces: np.ndarray, iterations: int = 12, samples: int = 20000) -> float:
+    """An estimate of the mirror plane x = x0 of a roughly left/right-symmetric mesh in the head frame, metres.
+
+    vertices: (n, 3) float64 metres. faces: (m, 3) int. Starting from the middle of the x range, points of the mesh
+    (up to `samples` vertices) are mirrored, their closest points on the mesh found, and x0 moved by the point-to-plane
+    least-squares step (the mirror moves with 2 dx0), over the points nearer than three times the median distance,
+    `iterations` times. Returns x0, metres.
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    if len(f) == 0:
+        raise MimeticError("symmetry plane: the mesh has no faces")
+    used = np.unique(f)
+    p = v[used[np.linspace(0, len(used) - 1, min(samples, len(used))).astype(np.int64)]]
+    if not np.isfinite(p).all():
+        raise MimeticError("symmetry plane: the mesh has vertices that are not finite")
+    x0 = 0.5 * float(p[:, 0].min() + p[:, 0].max())
+    bvh = build_bvh(v, f)
+    normals = face_normals(v, f)
+    for _ in range(iterations):
+        m = _mirror(p, x0)
+        q, d, face = closest_points(v, f, m, bvh=bvh)
+        keep = d <= 3.0 * max(float(np.median(d)), 1e-9)
+        nrm = normals[face[keep]]
+        r = np.einsum("ij,ij->i", nrm, q[keep] - m[keep])
+        den = 2.0 * float(np.sum(nrm[:, 0] ** 2))
+        if den <= 0.0:
+            break
+        step = float(np.sum(nrm[:, 0] * r)) / den
+        x0 += step
+        if abs(step) < 1e-7:
+            break
+    return x0
+
+
+def _seam(faces, vertices, x0):
+    """The half's seam: its boundary edges with both ends in the plane. Returns (seam vertex mask (k,), the largest
+    distance of those vertices from the plane, metres, before they are snapped onto it)."""
+    edges, counts = edges_with_counts(faces)
+    bnd = edges[counts == 1]
+    on = np.abs(vertices[:, 0] - x0) <= _SEAM_TOLERANCE_M
+    seam_edges = bnd[on[bnd[:, 0]] & on[bnd[:, 1]]]
+    mask = np.zeros(len(vertices), bool)
+    mask[seam_edges.ravel()] = True
+    offset = float(np.abs(vertices[mask, 0] - x0).max()) if mask.any() else 0.0
+    return mask, offset
+
+
+def _bad_faces(out_v, faces, ref_n, ref_angle):
+    """(t,) bool: faces of out_v that turned more than _MAX_TURN_DEG from ref_n (t, 3) unit normals, or whose
+    minimum angle fell below _MIN_ANGLE_KEPT times ref_angle (t,) degrees."""
+    turned = np.einsum("ij,ij->i", face_normals(out_v, faces), ref_n) < math.cos(math.radians(_MAX_TURN_DEG))
+    return turned | (min_angles_deg(out_v, faces) < _MIN_ANGLE_KEPT * ref_angle)
+
+
+def _checked_move(out_v, faces, movable, target, ref_n, ref_angle):
+    """Move out_v[movable] toward target (p, 3) in place, halving the moves of the corners of faces (t, 3) that
+    _bad_faces flags until none is (zero at last). Returns how many moves were scaled back."""
+    start = out_v[movable].copy()
+    move = target - start
+    scale = np.ones(len(movable))
+    slot = np.full(len(out_v), -1)
+    slot[movable] = np.arange(len(movable))
+    for step in range(_BACKOFF_STEPS + 1):
+        out_v[movable] = start + scale[:, None] * move
+        bad = slot[faces[_bad_faces(out_v, faces, ref_n, ref_angle)].ravel()]
+        bad = np.unique(bad[bad >= 0])
+        if len(bad) == 0:
+            break
+        scale[bad] = 0.0 if step >= _BACKOFF_STEPS - 1 else 0.5 * scale[bad]
+    return int(np.sum(scale < 1.0))
+
+
+def _fit_other_side(out_v, out_f, left, right, x0, v, f, bvh, points):
+    """Move the mirrored vertices out_v[right] onto the original (v, f) in place. First each goes to its closest
+    point of the original plus its twin out_v[left]'s own offset from the original, mirrored; then _FIT_ITERATIONS
+    rounds of the fitting of Hoppe et al. 1993 ("Mesh optimization", the E_dist term): points (q, 3) of the
+    original's right side are projected onto the result's right faces and each right vertex goes (a damped Jacobi
+    step) to the least-squares position of the points on its faces. Every move is checked against folding and
+    sharpening relative to the exact mirror image (_checked_move). Returns how many moves were scaled back."""
+    n_half = len(out_f) // 2
+    mf = out_f[n_half:]
+    ref_n = face_normals(out_v, mf)
+    ref_angle = min_angles_deg(out_v, mf)
+    twin = out_v[left]
+    c_twin, _, _ = closest_points(v, f, twin, bvh=bvh)
+    c_right, _, _ = closest_points(v, f, out_v[right], bvh=bvh)
+    scaled = _checked_move(out_v, mf, right, c_right + _mirror(twin - c_twin, 0.0), ref_n, ref_angle)
+    slot = np.full(len(out_v), -1)
+    slot[right] = np.arange(len(right))
+    for _ in range(_FIT_ITERATIONS):
+        q, _, face = closest_points(out_v, mf, points)
+        b = _barycentrics(out_v[mf[face]], q)
+        corners = mf[face]
+        num = np.zeros((len(right), 3))
+        den = np.zeros(len(right))
+        fitted = b[:, :, None] * out_v[corners]                         # (q, 3, 3): each corner's share of q
+        for k in range(3):
+            s = slot[corners[:, k]]
+            ok = s >= 0
+            # What the point asks of corner k with the other two corners held: p minus their share.
+            rest = points[ok] - (fitted[ok].sum(axis=1) - fitted[ok, k])
+            np.add.at(num, s[ok], b[ok, k, None] * rest)
+            np.add.at(den, s[ok], b[ok, k] ** 2)
+        has = den > 1e-12 * max(float(den.max()), 1e-300)
+        target = out_v[right].copy()
+        target[has] = num[has] / den[has, None]
+        target = out_v[right] + _FIT_DAMPING * (target - out_v[right])
+        scaled += _checked_move(out_v, mf, right, target, ref_n, ref_angle)
+    return scaled
+
+
+def _barycentrics(tri, p):
+    """(q, 3) barycentric coordinates of points p (q, 3) lying on triangles tri (q, 3, 3), from the areas they
+    span with each side (a degenerate triangle gives its first corner)."""
+    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+    n = np.cross(b - a, c - a)
+    nn = np.einsum("ij,ij->i", n, n)
+    safe = np.where(nn > 0, nn, 1.0)
+    u = np.einsum("ij,ij->i", np.cross(c - b, p - b), n) / safe
+    w = np.einsum("ij,ij->i", np.cross(a - c, p - c), n) / safe
+    out = np.clip(np.column_stack([u, w, 1.0 - u - w]), 0.0, 1.0)
+    out[nn <= 0] = (1.0, 0.0, 0.0)
+    return out / out.sum(axis=1, keepdims=True)
+
+
+def symmetric_decimate(vertices: np.ndarray, faces: np.ndarray, x0: float, *, triangles: int | None = None,
+                       max_error_mm: float | None = None, weights: np.ndarray | None = None,
+                       fit_other_side: bool = True, **options: Any) -> Decimation:
+    """Decimate a mesh into a cage whose triangulation is mirror-symmetric across the plane x = x0 (module docstring).
+
+    vertices: (n, 3) float64 metres, head frame (+X the subject's left). faces: (m, 3) int, counter-clockwise; a
+    manifold that crosses the plane. x0: the plane, metres (symmetry_plane_x estimates it). triangles: the whole
+    result's count (the half gets triangles // 2, so the result has an even count at most `triangles`).
+    max_error_mm: the bound from the original whole surface to the result, millimetres, verified on dense samples of
+    the original; the half is decimated to it and, when the whole misses it (the scan's own asymmetry adds to the
+    right side's error), rerun up to _MAX_RETRIES times with the bound tightened by the miss; then MimeticError.
+    weights: (n,) per-vertex collapse weights as decimate's (interpolated onto the cut). fit_other_side: move the
+    mirrored vertices onto the original's right side (False: an exact mirror image of the left half). options: the
+    rest of decimate's keywords (max_edge_mm, min_angle_deg, max_normal_change_deg, fit), passed to the half.
+    Returns Decimation(vertices (k, 3) float64 metres, faces (t, 3) int32 (the half's faces, then their mirrors in
+    the same order, so face i + t/2 is the mirror of face i), report: decimate's keys for the whole result
+    (triangles, vertices, max/mean/rms/p99_error_mm on dense samples of the original, quality) plus seconds,
+    verify_seconds, retries, symmetry_plane_x_mm, seam_vertices, mirror_pairs (the vertices off the seam on either
+    side: vertex k/2.. see below), asymmetry_max_mm and asymmetry_rms_mm (how far the right vertices are from the
+    exact mirror images of their left twins), seam_offset_mm (how far decimate left the seam from the plane before it
+    was snapped), left_max_error_mm / right_max_error_mm (the verification split by side), scaled_back_moves and
+    the half's own report under "half"). The vertices are ordered: seam vertices and left vertices as the half
+    had them, then the right vertices, vertex len(half) + i the mirror twin of the i-th non-seam half vertex.
+    """
+    if options.get("verify") is False:
+        raise MimeticError("symmetric decimate: the result is always verified on the whole original (verify=False "
+                           "is not supported here)")
+    options.pop("verify", None)
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces)
+    if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3:
+        raise MimeticError(f"symmetric decimate: vertices must be (n, 3) and faces (m, 3), got {v.shape} and "
+                           f"{f.shape}")
+    if len(f) == 0:
+        raise MimeticError("symmetric decimate: the mesh has no faces")
+    if not np.issubdtype(f.dtype, np.integer) or f.min() < 0 or f.max() >= len(v):
+        raise MimeticError("symmetric decimate: a face refers to a vertex that does not exist")
+    f = f.astype(np.int64)
+    if not np.isfinite(v[np.unique(f)]).all():
+        raise MimeticError("symmetric decimate: vertices are not finite (NaN or infinite coordinates)")
+    if not np.isfinite(x0):
+        raise MimeticError(f"symmetric decimate: the symmetry plane x = {x0} is not a finite position")
+    if triangles is not None and not (int(triangles) == triangles and triangles >= 2):
+        raise MimeticError(f"symmetric decimate: the triangle count must be a whole number of at least 2 (one per "
+                           f"side), got {triangles}")
+    x = v[np.unique(f), 0]
+    if x.min() >= x0 or x.max() <= x0:
+        raise MimeticError(f"symmetric decimate: the mesh does not cross the symmetry plane x = {x0 * 1e3:.2f} mm "
+                           f"(it spans x = {x.min() * 1e3:.2f} to {x.max() * 1e3:.2f} mm); give the plane through "
+                           f"the middle of the head")
+    t_all = time.perf_counter()
+    hv, hf, ends, tt = split_at_plane(v, f, x0)
+    hw = None
+    if weights is not None:
+        w = np.asarray(weights, dtype=np.float64).reshape(-1)
+        if len(w) != len(v):
+            raise MimeticError(f"symmetric decimate: weights must give one value per vertex ({len(v)}), got {len(w)}")
+        hw = (1.0 - tt) * w[ends[:, 0]] + tt * w[ends[:, 1]]
+    seam_in, _ = _seam(hf, hv, x0)
+    if not seam_in.any():
+        raise MimeticError(f"symmetric decimate: the mesh has no surface across the plane x = {x0 * 1e3:.2f} mm to "
+                           f"weld the halves along (its parts only touch the plane)")
+    half_triangles = None if triangles is None else max(1, int(triangles) // 2)
+    t0 = time.perf_counter()
+    dense, _ = sample_surface(v, f)
+    side = dense[:, 0] >= x0
+    verify_seconds = time.perf_counter() - t0
+    bvh = build_bvh(v, f)
+    fit_points, _ = sample_surface(v, f, per_mm2=_FIT_PER_MM2, seed=3)
+    fit_points = fit_points[fit_points[:, 0] < x0]
+    bound = max_error_mm
+    retries = 0
+    while True:
+        half = decimate(hv, hf, triangles=half_triangles, max_error_mm=bound, weights=hw, **options)
+        out_v, out_f, seam, seam_offset, left, right = _mirrored(half, x0)
+        problems = manifold_problems(out_f, len(out_v))
+        if problems:
+            raise MimeticError(f"symmetric decimate: welding the mirrored halves along x = {x0 * 1e3:.2f} mm did "
+                               f"not give a manifold ({'; '.join(problems)})")
+        twin = _mirror(out_v[left], x0)
+        scaled = _fit_other_side(out_v, out_f, left, right, x0, v, f, bvh, fit_points) if fit_other_side else 0
+        verify_seconds += half.report.get("verify_seconds", 0.0)
+        t0 = time.perf_counter()
+        err = distance_to_surface(dense, out_v, out_f)
+        verify_seconds += time.perf_counter() - t0
+        if max_error_mm is None or err.max_mm <= max_error_mm or retries >= _MAX_RETRIES:
+            break
+        retries += 1
+        assert bound is not None
+        if err.max_mm > 0:
+            bound *= min(1.0, _RETRY_SAFETY * max_error_mm / err.max_mm)
+        # The left half cannot see the right side's own detail: raise the collapse cost of the half around the
+        # mirror images of the original's points that ended up near or over the bound, so the rerun keeps resolution
+        # there for both sides.
+        hot = dense[err.distances > _HOT_FRACTION * max_error_mm * 1e-3]
+        hw = (np.ones(len(hv)) if hw is None else hw) * _hot_weights(hv, _mirror(hot, x0), out_f, out_v)
+    report: dict[str, Any] = {"input_triangles": int(len(f)), "input_vertices": int(len(np.unique(f)))}
+    report.update(quality_report(out_v, out_f))
+    report.update(err.as_dict())
+    mm = err.distances * 1e3
+    asym = np.linalg.norm(out_v[right] - twin, axis=1) * 1e3
+    report.update(
+        stopped_by=half.report.get("stopped_by"), seconds=time.perf_counter() - t_all - verify_seconds,
+        verify_seconds=verify_seconds, retries=retries, symmetry_plane_x_mm=x0 * 1e3,
+        seam_vertices=int(seam.sum()), mirror_pairs=int(len(right)),
+        asymmetry_max_mm=float(asym.max()) if len(asym) else 0.0,
+        asymmetry_rms_mm=float(np.sqrt(np.mean(asym ** 2))) if len(asym) else 0.0,
+        seam_offset_mm=seam_offset * 1e3, scaled_back_moves=scaled,
+        left_max_error_mm=float(mm[side].max()) if side.any() else 0.0,
+        right_max_error_mm=float(mm[~side].max()) if (~side).any() else 0.0,
+        half_bound_mm=bound, half={k: val for k, val in half.report.items() if not isinstance(val, np.ndarray)})
+    if max_error_mm is not None and err.max_mm > max_error_mm:
+        raise MimeticError(f"symmetric decimate: could not keep the error within {max_error_mm} mm with a mirror-"
+                           f"symmetric triangulation (verified {err.max_mm:.3f} mm: left side "
+                           f"{report['left_max_error_mm']:.3f} mm, right side {report['right_max_error_mm']:.3f} mm "
+                           f"after {retries} reruns); the scan is too asymmetric about x = {x0 * 1e3:.2f} mm for "
+                           f"that bound — decimate without symmetry, move the plane, or allow a larger error")
+    return Decimation(out_v, out_f.astype(np.int32), report)
+
+
+def _hot_weights(vertices, hot, faces_out, vertices_out):
+    """(k,) collapse weights for the half's vertices (k, 3): decimation.feature_weights around the hot points
+    (h, 3) metres, thinned to one per cell of a grid of the result's mean edge, within 4 mean edges."""
+    edges, _ = edges_with_counts(faces_out)
+    edge = float(np.linalg.norm(vertices_out[edges[:, 0]] - vertices_out[edges[:, 1]], axis=1).mean())
+    if len(hot) == 0 or not edge > 0:
+        return np.ones(len(vertices))
+    _, first = np.unique(np.floor(hot / edge).astype(np.int64), axis=0, return_index=True)
+    return feature_weights(vertices, hot[first], 4.0 * edge, _HOT_GAIN)
+
+
+def _mirrored(half, x0):
+    """The decimated half welded to its mirror image along the seam. Returns (vertices (k, 3), faces (t, 3) int64,
+    seam mask over the half's vertices, the seam's distance from the plane before snapping (metres), left and right
+    (p,) int64: the non-seam half vertices and their mirror twins' indices in the result)."""
+    hv = np.array(half.vertices, dtype=np.float64, copy=True)
+    hf = np.asarray(half.faces, dtype=np.int64)
+    seam, offset = _seam(hf, hv, x0)
+    hv[seam, 0] = x0
+    left = np.nonzero(~seam)[0]
+    twin = np.arange(len(hv))
+    twin[left] = len(hv) + np.arange(len(left))
+    out_v = np.concatenate([hv, _mirror(hv[left], x0)])
+    out_f = np.concatenate([hf, twin[hf][:, ::-1]])
+    return out_v, out_f, seam, offset, left, twin[left]
