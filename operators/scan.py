@@ -107,6 +107,8 @@ class MIMETIC_OT_decimate_scan(_ScanOperator):
     min_angle_deg: FloatProperty(name="Min Angle", default=10.0, min=0.0, max=50.0,
                                  description="No collapse makes a triangle sharper than this (degrees), unless the "
                                              "scan has one as sharp there already; edge flips then lift the angles")
+    symmetric: BoolProperty(name="Symmetric", default=False,
+                            description="Mirror-symmetric triangles left and right, across the scan's mid plane")
 
     def run(self, context):
         from ..addon.scan import write_result_object
@@ -115,7 +117,7 @@ class MIMETIC_OT_decimate_scan(_ScanOperator):
         obj, mesh, marks, T, normalised = self._scan(context)
         settings = ScanSettings(clean=False, openings=False, decimate=True, triangles=self.triangles or None,
                                 max_error_mm=self.max_error_mm or None, max_edge_mm=self.max_edge_mm or None,
-                                min_angle_deg=self.min_angle_deg)
+                                min_angle_deg=self.min_angle_deg, symmetric=self.symmetric)
         if settings.triangles is None and settings.max_error_mm is None:
             self.report({'ERROR'}, "give a triangle count, an error bound or both")
             return {'CANCELLED'}

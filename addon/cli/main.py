@@ -172,6 +172,8 @@ def build_parser():
     dec.add_argument("--max-edge-mm", type=_nonnegative("--max-edge-mm"), metavar="L", help="longest edge, mm")
     dec.add_argument("--min-angle", type=_nonnegative("--min-angle"), default=10.0, metavar="DEG",
                      help="no collapse makes a triangle sharper than this, unless one as sharp is there already (10)")
+    dec.add_argument("--symmetric", action="store_true",
+                     help="a left/right mirror-symmetric triangulation, across the scan's estimated mid plane")
     dec.set_defaults(func=run_scan_step, step="decimate")
     clean = sub.add_parser("clean", help="clean up a scan: duplicates, bad faces, holes, noise",
                            description="Clean up a scan: duplicate vertices merged, degenerate faces removed, the "

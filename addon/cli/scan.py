@@ -28,7 +28,7 @@ def _settings(args):
     if args.step == "decimate":
         return ScanSettings(clean=False, openings=False, decimate=True, triangles=args.triangles,
                             max_error_mm=args.max_error_mm, max_edge_mm=args.max_edge_mm,
-                            min_angle_deg=args.min_angle)
+                            min_angle_deg=args.min_angle, symmetric=args.symmetric)
     if args.step == "clean":
         return ScanSettings(clean=True, largest_component=not args.all_parts, fill_holes_max_mm=args.fill_holes_mm,
                             denoise_mm=args.denoise_mm, openings=False, decimate=False)

@@ -1128,7 +1128,9 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, *, triangles: int | None =
     longer. min_angle_deg: no new triangle sharper, unless a face it replaces was as sharp (None: no floor; the
     default 10 lets the collapses reach the accurate positions, the flips and the fitting then even the triangles).
     max_normal_change_deg: no face turns more in one collapse (None: only flips refused). weights: (n,) float64 > 0
-    per vertex, multiplying the collapse cost (feature_weights). symmetry_plane_x: not supported yet (MimeticError).
+    per vertex, multiplying the collapse cost (feature_weights). symmetry_plane_x: metres; a triangulation that is
+    its own mirror image across the plane x = symmetry_plane_x (core.geometry.symmetric_decimation, whose report it
+    returns).
     verify: measure the result on dense area-uniform samples of the original (core.geometry.surface_error); with
     max_error_mm, a verification over the bound reruns the decimation tracking those samples too, so the bound holds
     on them. Without verify the bound rests on the tracked points (vertices and coarse samples) alone. fit: run
@@ -1150,7 +1152,11 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, *, triangles: int | None =
     if max_normal_change_deg is not None and not (0 < max_normal_change_deg <= 180):
         raise MimeticError(f"decimate: max_normal_change_deg must be in (0, 180], got {max_normal_change_deg}")
     if symmetry_plane_x is not None:
-        raise MimeticError("decimate: symmetric decimation (symmetry_plane_x) is not supported yet")
+        from .symmetric_decimation import symmetric_decimate
+        return Decimation(*symmetric_decimate(vertices, faces, symmetry_plane_x, decimate, triangles=triangles,
+                                              max_error_mm=max_error_mm, weights=weights, max_edge_mm=max_edge_mm,
+                                              min_angle_deg=min_angle_deg, verify=verify, fit=fit,
+                                              max_normal_change_deg=max_normal_change_deg))
     v, f, w = _checked_input(vertices, faces, weights)
     _kernel.compile()
     target = 0 if triangles is None else int(triangles)

@@ -18,12 +18,12 @@ finally raises MimeticError.
 
 import math
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
 from ..errors import MimeticError
-from .decimation import Decimation, decimate, feature_weights
 from .mesh import edges_with_counts, face_normals, manifold_problems
 from .mesh_quality import min_angles_deg, quality_report
 from .proximity import build_bvh, closest_points
@@ -35,18 +35,16 @@ _SNAP_FRACTION = 0.01
 _SNAP_MAX_M = 1e-5
 # A seam vertex of the decimated half further than this from the plane means decimate moved the boundary.
 _SEAM_TOLERANCE_M = 1e-7
-# Reruns of the half with a tighter bound when the whole misses it (the last verified error sets the tightening).
-_MAX_RETRIES = 2
+# Reruns of the half with a tighter bound when the whole misses it: the miss sets the tightening, by no more than
+# _RETRY_MIN_FACTOR at once (the miss is the right side's, which a finer half only helps indirectly).
+_MAX_RETRIES = 3
 _RETRY_SAFETY = 0.97
+_RETRY_MIN_FACTOR = 0.8
 # A moved right-side face may turn at most this far from its left twin (mirrored), and its minimum angle may fall
 # to no less than this fraction of the twin's; beyond, the moves of its corners are scaled back (halved, then zero).
 _MAX_TURN_DEG = 60.0
 _MIN_ANGLE_KEPT = 0.5
 _BACKOFF_STEPS = 6
-# A rerun multiplies the half's collapse weights by up to this gain within two mean edges of the result around the
-# mirror images of the original's points beyond this fraction of the bound.
-_HOT_FRACTION = 0.8
-_HOT_GAIN = 8.0
 # The right side's fitting: rounds, the Jacobi step's damping, and samples per mm^2 of the original's right side.
 _FIT_ITERATIONS = 4
 _FIT_DAMPING = 0.7
@@ -140,7 +138,7 @@ def split_at_plane(vertices: np.ndarray, faces: np.ndarray, x0: float,
     return all_v[used], remap[half], ends[used], tt[used]
 
 
-def symmetry_plane_x(vertices: np.ndarray, faces: np.ndarray, iterations: int = 12, samples: int = 20000) -> float:
+def mirror_plane_x(vertices: np.ndarray, faces: np.ndarray, iterations: int = 12, samples: int = 20000) -> float:
     """An estimate of the mirror plane x = x0 of a roughly left/right-symmetric mesh in the head frame, metres.
 
     vertices: (n, 3) float64 metres. faces: (m, 3) int. Starting from the middle of the x range, points of the mesh
@@ -266,34 +264,35 @@ def _barycentrics(tri, p):
     return out / out.sum(axis=1, keepdims=True)
 
 
-def symmetric_decimate(vertices: np.ndarray, faces: np.ndarray, x0: float, *, triangles: int | None = None,
-                       max_error_mm: float | None = None, weights: np.ndarray | None = None,
-                       fit_other_side: bool = True, **options: Any) -> Decimation:
+def symmetric_decimate(vertices: np.ndarray, faces: np.ndarray, x0: float, decimate: Callable[..., Any], *,
+                       triangles: int | None = None, max_error_mm: float | None = None,
+                       weights: np.ndarray | None = None, fit_other_side: bool = True,
+                       **options: Any) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
     """Decimate a mesh into a cage whose triangulation is mirror-symmetric across the plane x = x0 (module docstring).
 
     vertices: (n, 3) float64 metres, head frame (+X the subject's left). faces: (m, 3) int, counter-clockwise; a
-    manifold that crosses the plane. x0: the plane, metres (symmetry_plane_x estimates it). triangles: the whole
+    manifold that crosses the plane. x0: the plane, metres (mirror_plane_x estimates it). triangles: the whole
     result's count (the half gets triangles // 2, so the result has an even count at most `triangles`).
     max_error_mm: the bound from the original whole surface to the result, millimetres, verified on dense samples of
     the original; the half is decimated to it and, when the whole misses it (the scan's own asymmetry adds to the
     right side's error), rerun up to _MAX_RETRIES times with the bound tightened by the miss; then MimeticError.
     weights: (n,) per-vertex collapse weights as decimate's (interpolated onto the cut). fit_other_side: move the
     mirrored vertices onto the original's right side (False: an exact mirror image of the left half). options: the
-    rest of decimate's keywords (max_edge_mm, min_angle_deg, max_normal_change_deg, fit), passed to the half.
-    Returns Decimation(vertices (k, 3) float64 metres, faces (t, 3) int32 (the half's faces, then their mirrors in
-    the same order, so face i + t/2 is the mirror of face i), report: decimate's keys for the whole result
+    rest of decimate's keywords (max_edge_mm, min_angle_deg, max_normal_change_deg, fit), passed to the half, and
+    verify (default True; False skips both verifications, the errors are then nan and the bound rests on the half's
+    tracked points alone, not on the right side).
+    Returns (vertices (k, 3) float64 metres, faces (t, 3) int32 (the half's faces, then their mirrors in the same
+    order, so face i + t/2 is the mirror of face i), report): decimate's keys for the whole result
     (triangles, vertices, max/mean/rms/p99_error_mm on dense samples of the original, quality) plus seconds,
-    verify_seconds, retries, symmetry_plane_x_mm, seam_vertices, mirror_pairs (the vertices off the seam on either
-    side: vertex k/2.. see below), asymmetry_max_mm and asymmetry_rms_mm (how far the right vertices are from the
-    exact mirror images of their left twins), seam_offset_mm (how far decimate left the seam from the plane before it
-    was snapped), left_max_error_mm / right_max_error_mm (the verification split by side), scaled_back_moves and
-    the half's own report under "half"). The vertices are ordered: seam vertices and left vertices as the half
-    had them, then the right vertices, vertex len(half) + i the mirror twin of the i-th non-seam half vertex.
+    verify_seconds, retries, symmetry_plane_x_mm, seam_vertices (on the plane, shared by both sides), mirror_pairs
+    (left vertices with a right twin), asymmetry_max_mm and asymmetry_rms_mm (how far the right vertices are from
+    the exact mirror images of their left twins), seam_offset_mm (how far the seam was from the plane before it was
+    snapped onto it), left_max_error_mm / right_max_error_mm (the verification split at the plane),
+    scaled_back_moves (fitting moves shortened by the fold checks), half_bound_mm (the half's last bound) and the
+    half's own report under "half"). Vertex order: the half's vertices (seam and left) as decimate gave them, then
+    the right twins, vertex k_half + i the twin of the i-th non-seam half vertex.
     """
-    if options.get("verify") is False:
-        raise MimeticError("symmetric decimate: the result is always verified on the whole original (verify=False "
-                           "is not supported here)")
-    options.pop("verify", None)
+    verify = bool(options.pop("verify", True))
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces)
     if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3:
@@ -330,7 +329,7 @@ def symmetric_decimate(vertices: np.ndarray, faces: np.ndarray, x0: float, *, tr
                            f"weld the halves along (its parts only touch the plane)")
     half_triangles = None if triangles is None else max(1, int(triangles) // 2)
     t0 = time.perf_counter()
-    dense, _ = sample_surface(v, f)
+    dense = sample_surface(v, f)[0] if verify else np.zeros((0, 3))
     side = dense[:, 0] >= x0
     verify_seconds = time.perf_counter() - t0
     bvh = build_bvh(v, f)
@@ -339,7 +338,15 @@ def symmetric_decimate(vertices: np.ndarray, faces: np.ndarray, x0: float, *, tr
     bound = max_error_mm
     retries = 0
     while True:
-        half = decimate(hv, hf, triangles=half_triangles, max_error_mm=bound, weights=hw, **options)
+        try:
+            half = decimate(hv, hf, triangles=half_triangles, max_error_mm=bound, weights=hw, verify=verify,
+                            **options)
+        except MimeticError as e:
+            if not retries:
+                raise MimeticError(f"symmetric decimate: the half x >= {x0 * 1e3:.2f} mm: {e}") from None
+            # The tightened rerun could not be done: the last result stands (and is reported as missing the bound).
+            break
+        used_bound = bound
         out_v, out_f, seam, seam_offset, left, right = _mirrored(half, x0)
         problems = manifold_problems(out_f, len(out_v))
         if problems:
@@ -348,6 +355,9 @@ def symmetric_decimate(vertices: np.ndarray, faces: np.ndarray, x0: float, *, tr
         twin = _mirror(out_v[left], x0)
         scaled = _fit_other_side(out_v, out_f, left, right, x0, v, f, bvh, fit_points) if fit_other_side else 0
         verify_seconds += half.report.get("verify_seconds", 0.0)
+        if not verify:
+            err = None
+            break
         t0 = time.perf_counter()
         err = distance_to_surface(dense, out_v, out_f)
         verify_seconds += time.perf_counter() - t0
@@ -356,16 +366,16 @@ def symmetric_decimate(vertices: np.ndarray, faces: np.ndarray, x0: float, *, tr
         retries += 1
         assert bound is not None
         if err.max_mm > 0:
-            bound *= min(1.0, _RETRY_SAFETY * max_error_mm / err.max_mm)
-        # The left half cannot see the right side's own detail: raise the collapse cost of the half around the
-        # mirror images of the original's points that ended up near or over the bound, so the rerun keeps resolution
-        # there for both sides.
-        hot = dense[err.distances > _HOT_FRACTION * max_error_mm * 1e-3]
-        hw = (np.ones(len(hv)) if hw is None else hw) * _hot_weights(hv, _mirror(hot, x0), out_f, out_v)
+            bound *= max(_RETRY_MIN_FACTOR, min(1.0, _RETRY_SAFETY * max_error_mm / err.max_mm))
     report: dict[str, Any] = {"input_triangles": int(len(f)), "input_vertices": int(len(np.unique(f)))}
     report.update(quality_report(out_v, out_f))
-    report.update(err.as_dict())
-    mm = err.distances * 1e3
+    nan = float("nan")
+    if err is not None:
+        report.update(err.as_dict())
+        mm = err.distances * 1e3
+    else:
+        report.update(max_error_mm=nan, mean_error_mm=nan, rms_error_mm=nan)
+        mm = np.zeros(0)
     asym = np.linalg.norm(out_v[right] - twin, axis=1) * 1e3
     report.update(
         stopped_by=half.report.get("stopped_by"), seconds=time.perf_counter() - t_all - verify_seconds,
@@ -374,27 +384,16 @@ def symmetric_decimate(vertices: np.ndarray, faces: np.ndarray, x0: float, *, tr
         asymmetry_max_mm=float(asym.max()) if len(asym) else 0.0,
         asymmetry_rms_mm=float(np.sqrt(np.mean(asym ** 2))) if len(asym) else 0.0,
         seam_offset_mm=seam_offset * 1e3, scaled_back_moves=scaled,
-        left_max_error_mm=float(mm[side].max()) if side.any() else 0.0,
-        right_max_error_mm=float(mm[~side].max()) if (~side).any() else 0.0,
-        half_bound_mm=bound, half={k: val for k, val in half.report.items() if not isinstance(val, np.ndarray)})
-    if max_error_mm is not None and err.max_mm > max_error_mm:
+        left_max_error_mm=float(mm[side].max()) if side.any() else nan,
+        right_max_error_mm=float(mm[~side].max()) if (~side).any() else nan,
+        half_bound_mm=used_bound, half={k: val for k, val in half.report.items() if not isinstance(val, np.ndarray)})
+    if err is not None and max_error_mm is not None and err.max_mm > max_error_mm:
         raise MimeticError(f"symmetric decimate: could not keep the error within {max_error_mm} mm with a mirror-"
                            f"symmetric triangulation (verified {err.max_mm:.3f} mm: left side "
                            f"{report['left_max_error_mm']:.3f} mm, right side {report['right_max_error_mm']:.3f} mm "
                            f"after {retries} reruns); the scan is too asymmetric about x = {x0 * 1e3:.2f} mm for "
                            f"that bound — decimate without symmetry, move the plane, or allow a larger error")
-    return Decimation(out_v, out_f.astype(np.int32), report)
-
-
-def _hot_weights(vertices, hot, faces_out, vertices_out):
-    """(k,) collapse weights for the half's vertices (k, 3): decimation.feature_weights around the hot points
-    (h, 3) metres, thinned to one per cell of a grid of the result's mean edge, within 4 mean edges."""
-    edges, _ = edges_with_counts(faces_out)
-    edge = float(np.linalg.norm(vertices_out[edges[:, 0]] - vertices_out[edges[:, 1]], axis=1).mean())
-    if len(hot) == 0 or not edge > 0:
-        return np.ones(len(vertices))
-    _, first = np.unique(np.floor(hot / edge).astype(np.int64), axis=0, return_index=True)
-    return feature_weights(vertices, hot[first], 4.0 * edge, _HOT_GAIN)
+    return out_v, out_f.astype(np.int32), report
 
 
 def _mirrored(half, x0):

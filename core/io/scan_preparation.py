@@ -39,7 +39,9 @@ class ScanSettings:
     largest_component). openings: cut the mouth and make room for the eyes (core.fitting.openings; needs lip and eye
     landmarks), eyes one of "flatten", "remove", "keep". decimate: build the cage (core.geometry.decimation) with at
     most `triangles` triangles, at most max_error_mm from the dense scan, edges at most max_edge_mm, min_angle_deg
-    floor; feature_weights keeps more resolution near the eye and lip landmarks.
+    floor; feature_weights keeps more resolution near the eye and lip landmarks; symmetric makes the cage's
+    triangulation mirror-symmetric across the plane x = symmetry_plane_x (metres, head frame; None: estimated from the
+    scan, core.geometry.symmetric_decimation.mirror_plane_x).
     """
 
     clean: bool = True
@@ -54,6 +56,8 @@ class ScanSettings:
     max_edge_mm: float | None = None
     min_angle_deg: float | None = 10.0
     feature_weights: bool = True
+    symmetric: bool = False
+    symmetry_plane_x: float | None = None
     lip_line: np.ndarray | None = None
 
 
@@ -155,8 +159,13 @@ def prepare_scan(mesh: TriMesh, landmarks: Mapping[str, np.ndarray] | None = Non
                 weights = feature_weights(v, np.stack(points), FEATURE_RADIUS_M, FEATURE_GAIN)
 
         def run(v, f):
+            x0 = settings.symmetry_plane_x
+            if settings.symmetric and x0 is None:
+                from ..geometry.symmetric_decimation import mirror_plane_x
+                x0 = mirror_plane_x(v, f)
             d = decimate(v, f, triangles=settings.triangles, max_error_mm=settings.max_error_mm,
-                         max_edge_mm=settings.max_edge_mm, min_angle_deg=settings.min_angle_deg, weights=weights)
+                         max_edge_mm=settings.max_edge_mm, min_angle_deg=settings.min_angle_deg, weights=weights,
+                         symmetry_plane_x=x0 if settings.symmetric else None)
             return d.vertices, d.faces, dict(d.report)
 
         step("decimate", run)
