@@ -35,6 +35,11 @@ _SNAP_FRACTION = 0.01
 _SNAP_MAX_M = 1e-5
 # A seam vertex of the decimated half further than this from the plane means decimate moved the boundary.
 _SEAM_TOLERANCE_M = 1e-7
+# The half's collapse weights rise to _SEAM_GAIN at the plane, back to 1 at _SEAM_RADIUS_M from it (metres, a
+# head's scale: about half the edge of a 3.5k-triangle head cage). Measured at 3.5k triangles: Lee Perry-Smith's
+# max error 1.88 mm without, 1.48 mm with (1.45 mm without symmetry).
+_SEAM_GAIN = 3.0
+_SEAM_RADIUS_M = 0.005
 # Reruns of the half with a tighter bound when the whole misses it: the miss sets the tightening, by no more than
 # _RETRY_MIN_FACTOR at once (the miss is the right side's, which a finer half only helps indirectly).
 _MAX_RETRIES = 3
@@ -211,29 +216,36 @@ def _checked_move(out_v, faces, movable, target, ref_n, ref_angle):
     return int(np.sum(scale < 1.0))
 
 
-def _fit_other_side(out_v, out_f, left, right, x0, v, f, bvh, points):
-    """Move the mirrored vertices out_v[right] onto the original (v, f) in place. First each goes to its closest
-    point of the original plus its twin out_v[left]'s own offset from the original, mirrored; then _FIT_ITERATIONS
-    rounds of the fitting of Hoppe et al. 1993 ("Mesh optimization", the E_dist term): points (q, 3) of the
-    original's right side are projected onto the result's right faces and each right vertex goes (a damped Jacobi
-    step) to the least-squares position of the points on its faces. Every move is checked against folding and
-    sharpening relative to the exact mirror image (_checked_move). Returns how many moves were scaled back."""
+def _fit_other_side(out_v, out_f, left, right, seam, x0, v, f, bvh, points):
+    """Move the mirrored vertices out_v[right] onto the original (v, f), and the seam vertices out_v[seam] within
+    the plane, in place. First each right vertex goes to its closest point of the original plus its twin
+    out_v[left]'s own offset from the original, mirrored; then _FIT_ITERATIONS rounds of the fitting of Hoppe et al.
+    1993 ("Mesh optimization", the E_dist term): points (q, 3) of the original, both sides, are projected onto the
+    result and each right or seam vertex goes (a damped Jacobi step) to the least-squares position of the points on
+    its faces, a seam vertex with its x kept at x0 (the coordinates separate, so that is the constrained optimum).
+    decimate holds the seam fixed as a boundary; in the whole it is interior and, like any vertex, sits best a
+    little off the surface to balance its chords. Every move is checked against folding and sharpening relative to
+    the result before fitting (_checked_move). Returns how many moves were scaled back."""
     n_half = len(out_f) // 2
     mf = out_f[n_half:]
-    ref_n = face_normals(out_v, mf)
-    ref_angle = min_angles_deg(out_v, mf)
+    ref_n = face_normals(out_v, out_f)
+    ref_angle = min_angles_deg(out_v, out_f)
     twin = out_v[left]
     c_twin, _, _ = closest_points(v, f, twin, bvh=bvh)
     c_right, _, _ = closest_points(v, f, out_v[right], bvh=bvh)
-    scaled = _checked_move(out_v, mf, right, c_right + _mirror(twin - c_twin, 0.0), ref_n, ref_angle)
+    scaled = _checked_move(out_v, mf, right, c_right + _mirror(twin - c_twin, 0.0), ref_n[n_half:],
+                           ref_angle[n_half:])
+    movable = np.concatenate([np.nonzero(seam)[0], right])
+    on_seam = np.zeros(len(movable), bool)
+    on_seam[:int(seam.sum())] = True
     slot = np.full(len(out_v), -1)
-    slot[right] = np.arange(len(right))
+    slot[movable] = np.arange(len(movable))
     for _ in range(_FIT_ITERATIONS):
-        q, _, face = closest_points(out_v, mf, points)
-        b = _barycentrics(out_v[mf[face]], q)
-        corners = mf[face]
-        num = np.zeros((len(right), 3))
-        den = np.zeros(len(right))
+        q, _, face = closest_points(out_v, out_f, points)
+        b = _barycentrics(out_v[out_f[face]], q)
+        corners = out_f[face]
+        num = np.zeros((len(movable), 3))
+        den = np.zeros(len(movable))
         fitted = b[:, :, None] * out_v[corners]                         # (q, 3, 3): each corner's share of q
         for k in range(3):
             s = slot[corners[:, k]]
@@ -243,10 +255,11 @@ def _fit_other_side(out_v, out_f, left, right, x0, v, f, bvh, points):
             np.add.at(num, s[ok], b[ok, k, None] * rest)
             np.add.at(den, s[ok], b[ok, k] ** 2)
         has = den > 1e-12 * max(float(den.max()), 1e-300)
-        target = out_v[right].copy()
+        target = out_v[movable].copy()
         target[has] = num[has] / den[has, None]
-        target = out_v[right] + _FIT_DAMPING * (target - out_v[right])
-        scaled += _checked_move(out_v, mf, right, target, ref_n, ref_angle)
+        target[on_seam, 0] = x0
+        target = out_v[movable] + _FIT_DAMPING * (target - out_v[movable])
+        scaled += _checked_move(out_v, out_f, movable, target, ref_n, ref_angle)
     return scaled
 
 
@@ -323,6 +336,10 @@ def symmetric_decimate(vertices: np.ndarray, faces: np.ndarray, x0: float, decim
         if len(w) != len(v):
             raise MimeticError(f"symmetric decimate: weights must give one value per vertex ({len(v)}), got {len(w)}")
         hw = (1.0 - tt) * w[ends[:, 0]] + tt * w[ends[:, 1]]
+    # The seam is a boundary of the half, which decimate may only slide along and must not leave; more resolution
+    # there buys back what the whole loses to that constraint (feature_weights' profile across the plane).
+    s = np.clip(1.0 - ((hv[:, 0] - x0) / _SEAM_RADIUS_M) ** 2, 0.0, 1.0)
+    hw = (1.0 if hw is None else hw) * (1.0 + (_SEAM_GAIN - 1.0) * s * s)
     seam_in, _ = _seam(hf, hv, x0)
     if not seam_in.any():
         raise MimeticError(f"symmetric decimate: the mesh has no surface across the plane x = {x0 * 1e3:.2f} mm to "
@@ -334,7 +351,6 @@ def symmetric_decimate(vertices: np.ndarray, faces: np.ndarray, x0: float, decim
     verify_seconds = time.perf_counter() - t0
     bvh = build_bvh(v, f)
     fit_points, _ = sample_surface(v, f, per_mm2=_FIT_PER_MM2, seed=3)
-    fit_points = fit_points[fit_points[:, 0] < x0]
     bound = max_error_mm
     retries = 0
     while True:
@@ -353,7 +369,8 @@ def symmetric_decimate(vertices: np.ndarray, faces: np.ndarray, x0: float, decim
             raise MimeticError(f"symmetric decimate: welding the mirrored halves along x = {x0 * 1e3:.2f} mm did "
                                f"not give a manifold ({'; '.join(problems)})")
         twin = _mirror(out_v[left], x0)
-        scaled = _fit_other_side(out_v, out_f, left, right, x0, v, f, bvh, fit_points) if fit_other_side else 0
+        scaled = (_fit_other_side(out_v, out_f, left, right, seam, x0, v, f, bvh, fit_points) if fit_other_side
+                  else 0)
         verify_seconds += half.report.get("verify_seconds", 0.0)
         if not verify:
             err = None
