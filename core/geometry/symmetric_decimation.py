@@ -4,14 +4,16 @@ the head frame (+X the subject's left), so that left and right get the same reso
 
 The mesh is cut exactly along the plane (crossing triangles split at interpolated points on it, after vertices
 within a tiny tolerance are snapped onto it, so no slivers are left beside the cut) and the x >= x0 half is
-decimated by core.geometry.decimation.decimate to half the triangles. The cut is an open boundary there, and
+decimated by core.geometry.decimation.decimate to half the triangles, with raised collapse weights along the cut.
+The cut is an open boundary there, and
 decimate keeps boundary vertices on their boundary polyline (collapses slide along it, the fitting leaves them
 alone), so the seam stays in the plane; it is snapped onto it exactly. The half is then mirrored (winding reversed)
 and welded along the seam, which makes the topology exactly mirror-symmetric. A scan is never exactly symmetric, so
 each mirrored vertex is then moved onto the original's right side: to the closest point of the original surface plus
 its left twin's own offset from the surface, mirrored (the decimation places vertices slightly off the surface to
-balance the chords; the twin's offset keeps that balance). A move that would fold a face or sharpen it past its twin
-is scaled back. The result is verified like decimate's, one-sided from dense area-uniform samples of the ORIGINAL
+balance the chords; the twin's offset keeps that balance), then fitted to the original by least squares, the seam
+vertices with them within the plane. A move that would fold a face or sharpen it far past its mirror image is
+scaled back. The result is verified like decimate's, one-sided from dense area-uniform samples of the ORIGINAL
 whole mesh (core.geometry.surface_error); with a bound given, a violation reruns the half with a tighter bound and
 finally raises MimeticError.
 """
@@ -24,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import MimeticError
-from .mesh import edges_with_counts, face_normals, manifold_problems
+from .mesh import face_normals, manifold_problems
 from .mesh_quality import min_angles_deg, quality_report
 from .proximity import build_bvh, closest_points
 from .surface_error import distance_to_surface, sample_surface
@@ -33,7 +35,12 @@ from .surface_error import distance_to_surface, sample_surface
 # onto it before cutting: a crossing point that close to a corner would leave a sliver.
 _SNAP_FRACTION = 0.01
 _SNAP_MAX_M = 1e-5
-# A seam vertex of the decimated half further than this from the plane means decimate moved the boundary.
+# A crossing nearer than this fraction of its edge to a corner moves that corner along the edge onto the plane
+# instead (passes: a moved corner's other crossings change).
+_SLIDE_FRACTION = 0.2
+_SLIDE_PASSES = 3
+# A boundary vertex of the decimated half this close to the plane is on the seam (decimate slides seam vertices along
+# seam edges, which keeps them in the plane to rounding).
 _SEAM_TOLERANCE_M = 1e-7
 # The half's collapse weights rise to _SEAM_GAIN at the plane, back to 1 at _SEAM_RADIUS_M from it (metres, a
 # head's scale: about half the edge of a 3.5k-triangle head cage). Measured at 3.5k triangles: Lee Perry-Smith's
@@ -45,14 +52,20 @@ _SEAM_RADIUS_M = 0.005
 _MAX_RETRIES = 3
 _RETRY_SAFETY = 0.97
 _RETRY_MIN_FACTOR = 0.8
-# A moved right-side face may turn at most this far from its left twin (mirrored), and its minimum angle may fall
-# to no less than this fraction of the twin's; beyond, the moves of its corners are scaled back (halved, then zero).
-_MAX_TURN_DEG = 60.0
-_MIN_ANGLE_KEPT = 0.5
+# A fitted face may turn at most this far from where the exact mirror image had it (a fold, not the scan's own
+# asymmetry, which the fitting is there to follow), and its minimum angle may fall to no less than this fraction of
+# that face's; beyond, the moves of its corners are scaled back (halved, then zero). Measured at 3.5k triangles on
+# Igea: 30 deg and 0.5 held most moves back (max error 5.0 mm); these give 3.0 mm with the same 5th-percentile
+# minimum angle.
+_MAX_TURN_DEG = 85.0
+_MIN_ANGLE_KEPT = 0.3
+# ... and no fitted face ends sharper than the floor (degrees; min_angle_deg, by default decimate's default) unless it
+# was already: measured at 3.5k triangles, the minimum angle stays 10 deg instead of 3.4 (Igea), 7.1 (Lee Perry-Smith).
+_ANGLE_FLOOR_DEG = 10.0
 _BACKOFF_STEPS = 6
-# The right side's fitting: rounds, the Jacobi step's damping, and samples per mm^2 of the original's right side.
-_FIT_ITERATIONS = 4
-_FIT_DAMPING = 0.7
+# The fitting of the right side and the seam: rounds, the Jacobi step's damping, samples per mm^2 of the original.
+_FIT_ITERATIONS = 6
+_FIT_DAMPING = 0.8
 _FIT_PER_MM2 = 0.5
 
 
@@ -67,41 +80,51 @@ def split_at_plane(vertices: np.ndarray, faces: np.ndarray, x0: float,
     """The part of a triangle mesh on the side x >= x0 of the plane x = x0, cut exactly along the plane.
 
     vertices: (n, 3) float64 metres. faces: (m, 3) int, counter-clockwise. x0: metres. snap_m: vertices within this
-    distance of the plane are moved onto it first (metres; default 1% of the median edge, at most 0.01 mm), so that
-    no crossing point falls next to a corner. A triangle crossing the plane is cut at the points where its edges
-    cross it (one point per edge, shared by both faces of the edge); its x >= x0 piece is kept (a quadrilateral split
-    along the diagonal that gives the larger minimum angle). Faces lying in the plane are dropped.
+    distance of the plane are moved onto it first (metres; default 1% of the median edge, at most 0.01 mm); then a
+    vertex whose edge crosses the plane within _SLIDE_FRACTION of the edge from it slides along that edge onto the
+    plane (staying on the surface), so that no crossing point falls next to a corner and leaves a sliver. A triangle
+    crossing the plane is cut at the points where its edges cross it (one point per edge, shared by both faces of
+    the edge); its x >= x0 piece is kept (a quadrilateral split along the diagonal that gives the larger minimum
+    angle). Faces lying in the plane are dropped.
     Returns (vertices (k, 3) float64 metres, faces (t, 3) int64 with the input's orientation, ends (k, 2) int64 and
-    t (k,) float64: vertex i is (1 - t) vertices[ends[i, 0]] + t vertices[ends[i, 1]] of the snapped input, so
-    per-vertex data interpolates the same way). Raises MimeticError when no face lies on that side.
+    t (k,) float64: vertex i is (1 - t) vertices[ends[i, 0]] + t vertices[ends[i, 1]] of the input after snapping
+    and sliding, so per-vertex data interpolates the same way; a slid vertex keeps its own). Raises MimeticError
+    when no face lies on that side.
     """
     v = np.array(vertices, dtype=np.float64, copy=True)
     f = np.asarray(faces, dtype=np.int64)
     if len(f) == 0:
         raise MimeticError("plane split: the mesh has no faces")
     if snap_m is None:
-        edges, _ = edges_with_counts(f)
-        median = float(np.median(np.linalg.norm(v[edges[:, 0]] - v[edges[:, 1]], axis=1)))
+        # Over the faces' sides (interior edges twice): the same median to a few per cent, without sorting edges.
+        median = float(np.median(np.linalg.norm(v[f] - v[np.roll(f, 1, axis=1)], axis=2)))
         snap_m = min(_SNAP_FRACTION * median, _SNAP_MAX_M)
     s = v[:, 0] - x0
     near = np.abs(s) <= snap_m
     v[near, 0] = x0
     s[near] = 0.0
     sign = np.sign(s).astype(np.int64)
-    sf = sign[f]
-    has_pos = (sf > 0).any(axis=1)
-    has_neg = (sf < 0).any(axis=1)
-    whole = f[has_pos & ~has_neg]
-    cut = f[has_pos & has_neg]
     n = len(v)
-    # One new vertex per crossed edge, shared by its two faces.
-    ea = np.concatenate([cut[:, [0, 1]], cut[:, [1, 2]], cut[:, [2, 0]]])
-    crossing = sign[ea[:, 0]] * sign[ea[:, 1]] < 0
-    lo = ea[crossing].min(axis=1)
-    hi = ea[crossing].max(axis=1)
-    keys, first = np.unique(lo * n + hi, return_index=True)
-    e_lo, e_hi = lo[first], hi[first]
-    t = s[e_lo] / (s[e_lo] - s[e_hi])
+    for _ in range(_SLIDE_PASSES):
+        cut, e_lo, e_hi, t = _crossings(f, sign, s, n)
+        close = (t < _SLIDE_FRACTION) | (t > 1.0 - _SLIDE_FRACTION)
+        if not close.any():
+            break
+        # A crossing this near a corner would leave a sliver: the corner slides along that edge onto the plane
+        # instead (it stays on the surface, on its edge; the nearest of its crossings when it has several).
+        end = np.where(t < 0.5, e_lo, e_hi)[close]
+        p = v[e_lo[close]] + t[close, None] * (v[e_hi[close]] - v[e_lo[close]])
+        order = np.lexsort((np.linalg.norm(p - v[end], axis=1), end))
+        _, first = np.unique(end[order], return_index=True)
+        pick = order[first]
+        v[end[pick]] = p[pick]
+        v[end[pick], 0] = x0
+        s[end[pick]] = 0.0
+        sign[end[pick]] = 0
+    sf = sign[f]
+    whole = f[(sf > 0).any(axis=1) & ~(sf < 0).any(axis=1)]
+    cut, e_lo, e_hi, t = _crossings(f, sign, s, n)
+    keys = e_lo * n + e_hi
     new = v[e_lo] + t[:, None] * (v[e_hi] - v[e_lo])
     new[:, 0] = x0
 
@@ -143,6 +166,20 @@ def split_at_plane(vertices: np.ndarray, faces: np.ndarray, x0: float,
     return all_v[used], remap[half], ends[used], tt[used]
 
 
+def _crossings(f, sign, s, n):
+    """The faces of f (m, 3) that cross the plane (corners of both signs), and their crossed edges, each once:
+    (cut faces (c, 3), e_lo (e,), e_hi (e,) with e_lo * n + e_hi ascending, t (e,): the crossing's fraction of
+    the way from e_lo to e_hi by the signed distances s (n,))."""
+    sf = sign[f]
+    cut = f[(sf > 0).any(axis=1) & (sf < 0).any(axis=1)]
+    ea = np.concatenate([cut[:, [0, 1]], cut[:, [1, 2]], cut[:, [2, 0]]])
+    ea = ea[sign[ea[:, 0]] * sign[ea[:, 1]] < 0]
+    lo, hi = ea.min(axis=1), ea.max(axis=1)
+    _, first = np.unique(lo * n + hi, return_index=True)
+    e_lo, e_hi = lo[first], hi[first]
+    return cut, e_lo, e_hi, s[e_lo] / (s[e_lo] - s[e_hi])
+
+
 def mirror_plane_x(vertices: np.ndarray, faces: np.ndarray, iterations: int = 12, samples: int = 20000) -> float:
     """An estimate of the mirror plane x = x0 of a roughly left/right-symmetric mesh in the head frame, metres.
 
@@ -181,8 +218,11 @@ def mirror_plane_x(vertices: np.ndarray, faces: np.ndarray, iterations: int = 12
 def _seam(faces, vertices, x0):
     """The half's seam: its boundary edges with both ends in the plane. Returns (seam vertex mask (k,), the largest
     distance of those vertices from the plane, metres, before they are snapped onto it)."""
-    edges, counts = edges_with_counts(faces)
-    bnd = edges[counts == 1]
+    n = len(vertices)
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    key, counts = np.unique(e.min(axis=1) * n + e.max(axis=1), return_counts=True)
+    once = key[counts == 1]
+    bnd = np.column_stack([once // n, once % n])
     on = np.abs(vertices[:, 0] - x0) <= _SEAM_TOLERANCE_M
     seam_edges = bnd[on[bnd[:, 0]] & on[bnd[:, 1]]]
     mask = np.zeros(len(vertices), bool)
@@ -191,14 +231,14 @@ def _seam(faces, vertices, x0):
     return mask, offset
 
 
-def _bad_faces(out_v, faces, ref_n, ref_angle):
+def _bad_faces(out_v, faces, ref_n, limit):
     """(t,) bool: faces of out_v that turned more than _MAX_TURN_DEG from ref_n (t, 3) unit normals, or whose
-    minimum angle fell below _MIN_ANGLE_KEPT times ref_angle (t,) degrees."""
+    minimum angle fell below limit (t,) degrees."""
     turned = np.einsum("ij,ij->i", face_normals(out_v, faces), ref_n) < math.cos(math.radians(_MAX_TURN_DEG))
-    return turned | (min_angles_deg(out_v, faces) < _MIN_ANGLE_KEPT * ref_angle)
+    return turned | (min_angles_deg(out_v, faces) < limit)
 
 
-def _checked_move(out_v, faces, movable, target, ref_n, ref_angle):
+def _checked_move(out_v, faces, movable, target, ref_n, limit):
     """Move out_v[movable] toward target (p, 3) in place, halving the moves of the corners of faces (t, 3) that
     _bad_faces flags until none is (zero at last). Returns how many moves were scaled back."""
     start = out_v[movable].copy()
@@ -208,7 +248,7 @@ def _checked_move(out_v, faces, movable, target, ref_n, ref_angle):
     slot[movable] = np.arange(len(movable))
     for step in range(_BACKOFF_STEPS + 1):
         out_v[movable] = start + scale[:, None] * move
-        bad = slot[faces[_bad_faces(out_v, faces, ref_n, ref_angle)].ravel()]
+        bad = slot[faces[_bad_faces(out_v, faces, ref_n, limit)].ravel()]
         bad = np.unique(bad[bad >= 0])
         if len(bad) == 0:
             break
@@ -216,7 +256,7 @@ def _checked_move(out_v, faces, movable, target, ref_n, ref_angle):
     return int(np.sum(scale < 1.0))
 
 
-def _fit_other_side(out_v, out_f, left, right, seam, x0, v, f, bvh, points):
+def _fit_other_side(out_v, out_f, left, right, seam, x0, v, f, bvh, points, floor_deg):
     """Move the mirrored vertices out_v[right] onto the original (v, f), and the seam vertices out_v[seam] within
     the plane, in place. First each right vertex goes to its closest point of the original plus its twin
     out_v[left]'s own offset from the original, mirrored; then _FIT_ITERATIONS rounds of the fitting of Hoppe et al.
@@ -230,11 +270,13 @@ def _fit_other_side(out_v, out_f, left, right, seam, x0, v, f, bvh, points):
     mf = out_f[n_half:]
     ref_n = face_normals(out_v, out_f)
     ref_angle = min_angles_deg(out_v, out_f)
+    # No face sharper than _MIN_ANGLE_KEPT of its angle before, nor than the floor unless it was already.
+    limit = np.maximum(_MIN_ANGLE_KEPT * ref_angle, np.minimum(floor_deg, ref_angle))
     twin = out_v[left]
     c_twin, _, _ = closest_points(v, f, twin, bvh=bvh)
     c_right, _, _ = closest_points(v, f, out_v[right], bvh=bvh)
     scaled = _checked_move(out_v, mf, right, c_right + _mirror(twin - c_twin, 0.0), ref_n[n_half:],
-                           ref_angle[n_half:])
+                           limit[n_half:])
     movable = np.concatenate([np.nonzero(seam)[0], right])
     on_seam = np.zeros(len(movable), bool)
     on_seam[:int(seam.sum())] = True
@@ -259,7 +301,7 @@ def _fit_other_side(out_v, out_f, left, right, seam, x0, v, f, bvh, points):
         target[has] = num[has] / den[has, None]
         target[on_seam, 0] = x0
         target = out_v[movable] + _FIT_DAMPING * (target - out_v[movable])
-        scaled += _checked_move(out_v, out_f, movable, target, ref_n, ref_angle)
+        scaled += _checked_move(out_v, out_f, movable, target, ref_n, limit)
     return scaled
 
 
@@ -306,6 +348,7 @@ def symmetric_decimate(vertices: np.ndarray, faces: np.ndarray, x0: float, decim
     the right twins, vertex k_half + i the twin of the i-th non-seam half vertex.
     """
     verify = bool(options.pop("verify", True))
+    floor_deg = options.get("min_angle_deg", _ANGLE_FLOOR_DEG) or 0.0
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces)
     if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3:
@@ -369,8 +412,8 @@ def symmetric_decimate(vertices: np.ndarray, faces: np.ndarray, x0: float, decim
             raise MimeticError(f"symmetric decimate: welding the mirrored halves along x = {x0 * 1e3:.2f} mm did "
                                f"not give a manifold ({'; '.join(problems)})")
         twin = _mirror(out_v[left], x0)
-        scaled = (_fit_other_side(out_v, out_f, left, right, seam, x0, v, f, bvh, fit_points) if fit_other_side
-                  else 0)
+        scaled = (_fit_other_side(out_v, out_f, left, right, seam, x0, v, f, bvh, fit_points, floor_deg)
+                  if fit_other_side else 0)
         verify_seconds += half.report.get("verify_seconds", 0.0)
         if not verify:
             err = None
