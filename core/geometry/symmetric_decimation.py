@@ -52,6 +52,8 @@ _SEAM_RADIUS_M = 0.005
 _MAX_RETRIES = 3
 _RETRY_SAFETY = 0.97
 _RETRY_MIN_FACTOR = 0.8
+# A rerun that does not bring the miss below this fraction of the one before ends the reruns.
+_RETRY_PROGRESS = 0.95
 # A fitted face may turn at most this far from where the exact mirror image had it (a fold, not the scan's own
 # asymmetry, which the fitting is there to follow), and its minimum angle may fall to no less than this fraction of
 # that face's; beyond, the moves of its corners are scaled back (halved, then zero). Measured at 3.5k triangles on
@@ -396,6 +398,8 @@ def symmetric_decimate(vertices: np.ndarray, faces: np.ndarray, x0: float, decim
     fit_points, _ = sample_surface(v, f, per_mm2=_FIT_PER_MM2, seed=3)
     bound = max_error_mm
     retries = 0
+    last_max = math.inf
+    best = None
     while True:
         try:
             half = decimate(hv, hf, triangles=half_triangles, max_error_mm=bound, weights=hw, verify=verify,
@@ -403,7 +407,7 @@ def symmetric_decimate(vertices: np.ndarray, faces: np.ndarray, x0: float, decim
         except MimeticError as e:
             if not retries:
                 raise MimeticError(f"symmetric decimate: the half x >= {x0 * 1e3:.2f} mm: {e}") from None
-            # The tightened rerun could not be done: the last result stands (and is reported as missing the bound).
+            # The tightened rerun could not be done: the best result so far stands (reported as missing the bound).
             break
         used_bound = bound
         out_v, out_f, seam, seam_offset, left, right = _mirrored(half, x0)
@@ -421,12 +425,20 @@ def symmetric_decimate(vertices: np.ndarray, faces: np.ndarray, x0: float, decim
         t0 = time.perf_counter()
         err = distance_to_surface(dense, out_v, out_f)
         verify_seconds += time.perf_counter() - t0
+        if best is None or err.max_mm < best[0].max_mm:
+            best = (err, half, out_v, out_f, seam, seam_offset, left, right, twin, scaled, used_bound)
         if max_error_mm is None or err.max_mm <= max_error_mm or retries >= _MAX_RETRIES:
             break
+        if retries and err.max_mm > _RETRY_PROGRESS * last_max:
+            # A finer half no longer helps: what is left is the right side's own shape, not resolution.
+            break
+        last_max = err.max_mm
         retries += 1
         assert bound is not None
         if err.max_mm > 0:
             bound *= max(_RETRY_MIN_FACTOR, min(1.0, _RETRY_SAFETY * max_error_mm / err.max_mm))
+    if best is not None:
+        err, half, out_v, out_f, seam, seam_offset, left, right, twin, scaled, used_bound = best
     report: dict[str, Any] = {"input_triangles": int(len(f)), "input_vertices": int(len(np.unique(f)))}
     report.update(quality_report(out_v, out_f))
     nan = float("nan")
