@@ -3,9 +3,9 @@ the head frame (+X the subject's left), so that left and right get the same reso
 (issue 11, "optional left/right symmetry"; paper §3.1 decimation).
 
 The mesh is cut exactly along the plane (crossing triangles split at interpolated points on it, after vertices
-within a tiny tolerance are snapped onto it, so no slivers are left beside the cut) and the x >= x0 half is
-decimated by core.geometry.decimation.decimate to half the triangles, with raised collapse weights along the cut.
-The cut is an open boundary there, and
+within a tiny tolerance are snapped onto it and corners right beside a crossing slid along their edge onto it, so no
+slivers are left beside the cut) and the x >= x0 half is decimated by core.geometry.decimation.decimate to half the
+triangles. The cut is an open boundary there, and
 decimate keeps boundary vertices on their boundary polyline (collapses slide along it, the fitting leaves them
 alone), so the seam stays in the plane; it is snapped onto it exactly. The half is then mirrored (winding reversed)
 and welded along the seam, which makes the topology exactly mirror-symmetric. A scan is never exactly symmetric, so
@@ -42,11 +42,6 @@ _SLIDE_PASSES = 3
 # A boundary vertex of the decimated half this close to the plane is on the seam (decimate slides seam vertices along
 # seam edges, which keeps them in the plane to rounding).
 _SEAM_TOLERANCE_M = 1e-7
-# The half's collapse weights rise to _SEAM_GAIN at the plane, back to 1 at _SEAM_RADIUS_M from it (metres, a
-# head's scale: about half the edge of a 3.5k-triangle head cage). Measured at 3.5k triangles: Lee Perry-Smith's
-# max error 1.88 mm without, 1.48 mm with (1.45 mm without symmetry).
-_SEAM_GAIN = 3.0
-_SEAM_RADIUS_M = 0.005
 # Reruns of the half with a tighter bound when the whole misses it: the miss sets the tightening, by no more than
 # _RETRY_MIN_FACTOR at once (the miss is the right side's, which a finer half only helps indirectly).
 _MAX_RETRIES = 3
@@ -57,8 +52,8 @@ _RETRY_PROGRESS = 0.95
 # A fitted face may turn at most this far from where the exact mirror image had it (a fold, not the scan's own
 # asymmetry, which the fitting is there to follow), and its minimum angle may fall to no less than this fraction of
 # that face's; beyond, the moves of its corners are scaled back (halved, then zero). Measured at 3.5k triangles on
-# Igea: 30 deg and 0.5 held most moves back (max error 5.0 mm); these give 3.0 mm with the same 5th-percentile
-# minimum angle.
+# Igea: 30 deg and 0.5 held most moves back (max error 5.0 mm); these give 3.0 mm (3.4 mm with the floor below)
+# with the same 5th-percentile minimum angle.
 _MAX_TURN_DEG = 85.0
 _MIN_ANGLE_KEPT = 0.3
 # ... and no fitted face ends sharper than the floor (degrees; min_angle_deg, by default decimate's default) unless it
@@ -381,10 +376,6 @@ def symmetric_decimate(vertices: np.ndarray, faces: np.ndarray, x0: float, decim
         if len(w) != len(v):
             raise MimeticError(f"symmetric decimate: weights must give one value per vertex ({len(v)}), got {len(w)}")
         hw = (1.0 - tt) * w[ends[:, 0]] + tt * w[ends[:, 1]]
-    # The seam is a boundary of the half, which decimate may only slide along and must not leave; more resolution
-    # there buys back what the whole loses to that constraint (feature_weights' profile across the plane).
-    s = np.clip(1.0 - ((hv[:, 0] - x0) / _SEAM_RADIUS_M) ** 2, 0.0, 1.0)
-    hw = (1.0 if hw is None else hw) * (1.0 + (_SEAM_GAIN - 1.0) * s * s)
     seam_in, _ = _seam(hf, hv, x0)
     if not seam_in.any():
         raise MimeticError(f"symmetric decimate: the mesh has no surface across the plane x = {x0 * 1e3:.2f} mm to "
