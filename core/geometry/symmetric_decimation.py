@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import MimeticError
-from .mesh import face_normals, manifold_problems
+from .mesh import face_normals, manifold_problems, vertex_normals
 from .mesh_quality import min_angles_deg, quality_report
 from .proximity import build_bvh, closest_points
 from .surface_error import distance_to_surface, sample_surface
@@ -64,6 +64,10 @@ _BACKOFF_STEPS = 6
 _FIT_ITERATIONS = 6
 _FIT_DAMPING = 0.8
 _FIT_PER_MM2 = 0.5
+# ... and the tangential pull back toward the exact mirror image in each step (Hoppe et al.'s spring term, toward
+# the left half's triangle shapes rather than the neighbours' centroid, so that a symmetric scan stays symmetric):
+# measured at 3.5k triangles, Lee Perry-Smith's max error 1.63 mm without, 1.44 mm with (Igea 3.40, 3.65 mm).
+_FIT_SPRING = 0.1
 
 
 def _mirror(points: np.ndarray, x0: float) -> np.ndarray:
@@ -212,14 +216,18 @@ def mirror_plane_x(vertices: np.ndarray, faces: np.ndarray, iterations: int = 12
     return x0
 
 
-def _seam(faces, vertices, x0):
-    """The half's seam: its boundary edges with both ends in the plane. Returns (seam vertex mask (k,), the largest
-    distance of those vertices from the plane, metres, before they are snapped onto it)."""
-    n = len(vertices)
+def _boundary_edges(faces, n):
+    """(b, 2) int64: the edges of faces (m, 3) over n vertices that only one face uses."""
     e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
     key, counts = np.unique(e.min(axis=1) * n + e.max(axis=1), return_counts=True)
     once = key[counts == 1]
-    bnd = np.column_stack([once // n, once % n])
+    return np.column_stack([once // n, once % n])
+
+
+def _seam(faces, vertices, x0):
+    """The half's seam: its boundary edges with both ends in the plane. Returns (seam vertex mask (k,), the largest
+    distance of those vertices from the plane, metres, before they are snapped onto it)."""
+    bnd = _boundary_edges(faces, len(vertices))
     on = np.abs(vertices[:, 0] - x0) <= _SEAM_TOLERANCE_M
     seam_edges = bnd[on[bnd[:, 0]] & on[bnd[:, 1]]]
     mask = np.zeros(len(vertices), bool)
@@ -259,9 +267,11 @@ def _fit_other_side(out_v, out_f, left, right, seam, x0, v, f, bvh, points, floo
     out_v[left]'s own offset from the original, mirrored; then _FIT_ITERATIONS rounds of the fitting of Hoppe et al.
     1993 ("Mesh optimization", the E_dist term): points (q, 3) of the original, both sides, are projected onto the
     result and each right or seam vertex goes (a damped Jacobi step) to the least-squares position of the points on
-    its faces, a seam vertex with its x kept at x0 (the coordinates separate, so that is the constrained optimum).
+    its faces, plus a tangential pull back toward the exact mirror image (_FIT_SPRING), a seam vertex with its x
+    kept at x0 (the coordinates separate, so that is the constrained optimum).
     decimate holds the seam fixed as a boundary; in the whole it is interior and, like any vertex, sits best a
-    little off the surface to balance its chords. Every move is checked against folding and sharpening relative to
+    little off the surface to balance its chords. The whole's own boundary stays where decimate put it (its mirror
+    images only follow the closest point). Every move is checked against folding and sharpening relative to
     the result before fitting (_checked_move). Returns how many moves were scaled back."""
     n_half = len(out_f) // 2
     mf = out_f[n_half:]
@@ -269,14 +279,20 @@ def _fit_other_side(out_v, out_f, left, right, seam, x0, v, f, bvh, points, floo
     ref_angle = min_angles_deg(out_v, out_f)
     # No face sharper than _MIN_ANGLE_KEPT of its angle before, nor than the floor unless it was already.
     limit = np.maximum(_MIN_ANGLE_KEPT * ref_angle, np.minimum(floor_deg, ref_angle))
+    start = out_v.copy()
     twin = out_v[left]
     c_twin, _, _ = closest_points(v, f, twin, bvh=bvh)
     c_right, _, _ = closest_points(v, f, out_v[right], bvh=bvh)
     scaled = _checked_move(out_v, mf, right, c_right + _mirror(twin - c_twin, 0.0), ref_n[n_half:],
                            limit[n_half:])
-    movable = np.concatenate([np.nonzero(seam)[0], right])
+    # The whole's own boundary (a neck cut, the openings) stays put, as decimate keeps it.
+    rim = np.zeros(len(out_v), bool)
+    rim[_boundary_edges(out_f, len(out_v)).ravel()] = True
+    seam_in = np.nonzero(seam & ~rim[:len(seam)])[0]
+    movable = np.concatenate([seam_in, right[~rim[right]]])
     on_seam = np.zeros(len(movable), bool)
-    on_seam[:int(seam.sum())] = True
+    on_seam[:len(seam_in)] = True
+    home = start[movable]
     slot = np.full(len(out_v), -1)
     slot[movable] = np.arange(len(movable))
     for _ in range(_FIT_ITERATIONS):
@@ -296,8 +312,14 @@ def _fit_other_side(out_v, out_f, left, right, seam, x0, v, f, bvh, points, floo
         has = den > 1e-12 * max(float(den.max()), 1e-300)
         target = out_v[movable].copy()
         target[has] = num[has] / den[has, None]
-        target[on_seam, 0] = x0
         target = out_v[movable] + _FIT_DAMPING * (target - out_v[movable])
+        # Tangentially, back toward the exact mirror image: the data term moves the vertices across the surface
+        # mostly, and the mirror image has the left half's (decimate's) triangle shapes.
+        pull = home - out_v[movable]
+        nrm = vertex_normals(out_v, out_f)[movable]
+        pull -= np.einsum("ij,ij->i", pull, nrm)[:, None] * nrm
+        target += _FIT_SPRING * pull
+        target[on_seam, 0] = x0
         scaled += _checked_move(out_v, out_f, movable, target, ref_n, limit)
     return scaled
 
