@@ -198,8 +198,8 @@ def test_bad_input_is_a_clear_error_or_a_clean_result(ellipsoid):
         decimate(v, f, triangles=0)
     with pytest.raises(MimeticError, match="weights"):
         decimate(v, f, triangles=100, weights=np.ones(3))
-    with pytest.raises(MimeticError, match="symmetr"):
-        decimate(v, f, triangles=100, symmetry_plane_x=0.0)
+    with pytest.raises(MimeticError, match="does not cross"):
+        decimate(v, f, triangles=100, symmetry_plane_x=1.0)
     # A single triangle: nothing can collapse, and it says so.
     one = decimate(np.eye(3) * 0.01, np.array([[0, 1, 2]]), triangles=1)
     assert len(one.faces) == 1
