@@ -178,9 +178,11 @@ def test_closed_ellipsoid_stays_closed_and_counts_are_met():
     assert d.max() * 1000 == pytest.approx(r.report["max_error_mm"], rel=0.25)
 
 
-def test_asymmetric_surface_keeps_the_bound_with_a_mirrored_topology():
+def test_asymmetric_surface_is_followed_with_a_mirrored_topology():
+    # (With a bound instead of a count, whether the mirrored triangulation can follow the bump depends on where the
+    # half's decimation happened to leave vertices over its flat side; a miss is the clear error tested below.)
     v, f = _sheet(bump=0.001)
-    r = symmetric_decimate(v, f, 0.0, max_error_mm=0.5)
+    r = symmetric_decimate(v, f, 0.0, triangles=300)
     d = point_triangle_distances(_samples(v, f, 30000, seed=9), r.vertices, r.faces)
     assert d.max() * 1000 <= 0.5 and r.report["max_error_mm"] <= 0.5
     assert r.report["asymmetry_max_mm"] > 0.5          # the bump's side moved off the mirror image
