@@ -612,10 +612,11 @@ def _edge_cost(i, j, V, Q, bnd, W, F, vhead, cnext, fdead):
 
 @_kernel
 def _collapse_kernel(V, F, W, target_faces, bound2, max_edge2, min_angle, cos_limit, P, pface, boundary_weight,
-                     sweep_faces, sweep_fraction, relax):
+                     sweep_faces, sweep_fraction, relax, bound_cap):
     """Collapse edges cheapest first until target_faces remain or none is allowed. Moves V and rewrites F in place.
-    relax > 1: when no collapse is left within the bound, multiply the bound by relax and go on (the bound then
-    steers the collapses toward the smallest largest error that reaches the target, instead of guaranteeing one).
+    relax > 1: when no collapse is left within the bound, multiply the bound by relax (up to bound_cap, metres) and
+    go on (the bound then steers the collapses toward the smallest largest error that reaches the target; only the
+    cap is guaranteed).
     Returns (fdead (m,), vdead (n,), live faces, stop code (index in _STOPPED), phead, ptail, pnext, emax, bound
     rejections, the bound in the end (metres))."""
     n = V.shape[0]
@@ -726,10 +727,10 @@ def _collapse_kernel(V, F, W, target_faces, bound2, max_edge2, min_angle, cos_li
                         sweep += 1
                         cursor = 0
                         continue
-                    if relax > 1.0 and bound_rejections > relaxed_at:
+                    if relax > 1.0 and bound_rejections > relaxed_at and bound < bound_cap:
                         # Nothing at all fits under the bound: loosen it (see relax) and sweep on.
                         relaxed_at = bound_rejections
-                        bound *= relax
+                        bound = min(bound * relax, bound_cap)
                         bound2 = bound * bound
                         tau = tau_finite
                     else:
@@ -776,10 +777,10 @@ def _collapse_kernel(V, F, W, target_faces, bound2, max_edge2, min_angle, cos_li
                             kbuf[0] = cost
                             H, size = _heap_push(H, size, kbits[0], _pack(u, w, stamp[u] + stamp[w]))
             if size == 0:
-                if relax > 1.0 and bound_rejections > relaxed_at:
+                if relax > 1.0 and bound_rejections > relaxed_at and bound < bound_cap:
                     # Stuck at the bound: loosen it and offer every live edge again.
                     relaxed_at = bound_rejections
-                    bound *= relax
+                    bound = min(bound * relax, bound_cap)
                     bound2 = bound * bound
                     heap_built = False
                     continue
@@ -1435,8 +1436,8 @@ def _fit(V, faces, fit_points, min_angle, cos_limit, tracked, bound2, max_edge2)
 
 
 def _run(v, f, w, target, bound_m, max_edge_m, min_angle_deg, max_normal_deg, points, point_faces, fit_points,
-         relax=0.0):
-    """One decimation pass (relax: _collapse_kernel's); returns (vertices, faces, stopped_by, flips, bound
+         relax=0.0, bound_cap=np.inf):
+    """One decimation pass (relax, bound_cap: _collapse_kernel's); returns (vertices, faces, stopped_by, flips, bound
     rejections, fitting moves, the bound in the end in metres or None)."""
     V = v.copy()
     F = f.copy()
@@ -1452,7 +1453,7 @@ def _run(v, f, w, target, bound_m, max_edge_m, min_angle_deg, max_normal_deg, po
                               else np.ones(len(points))])
     fdead, _, _, stop, phead, ptail, pnext, emax, rejected, bound_end, pbound = _collapse_kernel(
         V, F, W, int(target), bound2, max_edge2, min_angle, cos_limit, points, point_faces, _BOUNDARY_WEIGHT,
-        sweep_faces, _SWEEP_FRACTION, relax)
+        sweep_faces, _SWEEP_FRACTION, relax, bound_cap)
     if bound_m is not None:
         bound2 = bound_end * bound_end
     cos_dihedral = math.cos(math.radians(_FLIP_DIHEDRAL_DEG if max_normal_deg is None
@@ -1498,9 +1499,9 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, *, triangles: int | None =
     max_error_mm, a verification over the bound reruns the decimation tracking those samples too, so the bound holds
     on them. Without verify the bound rests on the tracked points (vertices and coarse samples) alone. fit: run
     the fitting step after the collapses (module docstring); False leaves the vertices where the quadrics put them.
-    steer: with a count and no max_error_mm, steer the collapses by a bound that starts at a fraction of the mean
-    edge and loosens by a few percent whenever nothing more fits under it (a smaller largest error for the same
-    count; its last value is the report's steering_bound_mm); False: the quadrics' order alone.
+    steer: with a count, steer the collapses by a bound that starts at a fraction of the even mesh's edge and
+    loosens by a few percent whenever nothing more fits under it, up to max_error_mm when given (a smaller largest
+    error for the same count; its last value is the report's steering_bound_mm); False: the quadrics' order alone.
     Returns Decimation(vertices (k, 3) float64 metres, faces (t, 3) int32, report dict: triangles, vertices,
     input_triangles, max/rms/mean/p99_error_mm (of the verification; nan without it), stopped_by ("triangles",
     "max_error" or "no_valid_collapse"), seconds (the decimation runs), verify_seconds, retries, flips,
@@ -1530,26 +1531,31 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, *, triangles: int | None =
     max_edge_m = None if max_edge_mm is None else max_edge_mm * 1e-3
     points, point_faces = sample_surface(v, f, per_mm2=_TRACK_PER_MM2, seed=1)
     fit_points = points if fit else np.zeros((0, 3))
-    steering = bound_m is None and target > 0 and steer
-    run_bound, relax = bound_m, 0.0
+    steering = target > 0 and steer
+    run_bound, relax, cap, start = bound_m, 0.0, np.inf, 0.0
     if steering:
-        # A count alone: a bound that starts low and loosens whenever nothing fits under it steers the collapses
-        # toward the smallest largest error that reaches the count (QEM's order alone lets a thin fold or pocket,
-        # cheap for its small area, go flat first). It only steers, so a subset of the points is enough.
+        # A count: a bound that starts low and loosens whenever nothing fits under it steers the collapses toward
+        # the smallest largest error that reaches the count (QEM's order alone lets a thin fold or pocket, cheap for
+        # its small area, go flat first), never past max_error_mm when that is given. Without one it only steers,
+        # so a subset of the points is enough.
         # The start: a small fraction of the edge an even mesh of the target count would have (equilateral
         # triangles of the mean area).
         area = 0.5 * float(np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1).sum())
         even_edge = math.sqrt(4.0 * area / (math.sqrt(3.0) * target))
-        run_bound = _STEER_START * even_edge
+        start = _STEER_START * even_edge
+        run_bound = start if bound_m is None else min(start, bound_m)
+        cap = np.inf if bound_m is None else bound_m
         if max_edge_m is None:
             # The bound pushes the collapses out of the detailed parts into the flat ones; a cap keeps the
             # triangles there from growing long.
             max_edge_m = _STEER_EDGE_CAP * even_edge
         relax = _STEER_RELAX
-        # Its work grows with points times collapses: a small mesh keeps them all, a large one a subset.
-        keep = min(len(points), max(_STEER_POINTS_PER_FACE * target, int(_STEER_WORK / max(len(f) - target, 1))))
-        pick = np.sort(np.random.default_rng(4).choice(len(points), keep, replace=False))
-        points, point_faces = points[pick], point_faces[pick]
+        if bound_m is None:
+            # Its work grows with points times collapses: a small mesh keeps them all, a large one a subset.
+            keep = min(len(points), max(_STEER_POINTS_PER_FACE * target,
+                                        int(_STEER_WORK / max(len(f) - target, 1))))
+            pick = np.sort(np.random.default_rng(4).choice(len(points), keep, replace=False))
+            points, point_faces = points[pick], point_faces[pick]
     elif bound_m is None:
         # Without a bound the points are not tracked through the collapses, only fitted to afterwards.
         points, point_faces = np.zeros((0, 3)), np.zeros(0, np.int64)
@@ -1561,7 +1567,7 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, *, triangles: int | None =
         t0 = time.perf_counter()
         out_v, out_f, stopped_by, flips, rejected, moves, bound_end = _run(
             v, f, w, target, run_bound, max_edge_m, min_angle_deg, max_normal_change_deg, points, point_faces,
-            fit_points if bound_m is None or not fit else points, relax)
+            fit_points if bound_m is None or not fit else points, relax, cap)
         if steering:
             steer_end = bound_end
         seconds += time.perf_counter() - t0
@@ -1596,7 +1602,8 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, *, triangles: int | None =
         point_faces = np.concatenate([point_faces, dense[1][near]])
         # What lies between the tracked points exceeded the margin once: leave it more room.
         bound_m *= _RETRY_TIGHTEN
-        run_bound = bound_m
+        run_bound = min(start, bound_m) if steering else bound_m
+        cap = bound_m if steering else np.inf
     report: dict[str, Any] = {"input_triangles": int(len(f)), "input_vertices": int(len(np.unique(f)))}
     report.update(quality_report(out_v, out_f))
     report.update(stopped_by=stopped_by, seconds=seconds, verify_seconds=verify_seconds, retries=retries,
