@@ -1492,7 +1492,8 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, *, triangles: int | None =
     longer. min_angle_deg: no new triangle sharper, unless a face it replaces was as sharp (None: no floor; the
     default 10 lets the collapses reach the accurate positions, the flips and the fitting then even the triangles).
     max_normal_change_deg: no face turns more in one collapse (None: only flips refused). weights: (n,) float64 > 0
-    per vertex, multiplying the collapse cost (feature_weights). symmetry_plane_x: metres; a triangulation that is
+    per vertex, multiplying the collapse cost (feature_weights) and, under a steering bound (steer), holding the
+    original's points on their faces sqrt(weight) times nearer. symmetry_plane_x: metres; a triangulation that is
     its own mirror image across the plane x = symmetry_plane_x (core.geometry.symmetric_decimation, whose report it
     returns).
     verify: measure the result on dense area-uniform samples of the original (core.geometry.surface_error); with
