@@ -248,6 +248,14 @@ def _face_change(o0, o1, o2, q0, q1, q2, cos_limit, measure):
 
 
 @_kernel
+def _longest_at(p, q0, q1, q2):
+    """The squared length of the longest edge at the moved vertex p of triangle q0 q1 q2 (one of them is p; only
+    its edges change length, and p - p counts zero)."""
+    d0, d1, d2 = _minus(q0, p), _minus(q1, p), _minus(q2, p)
+    return max(_inner(d0, d0), max(_inner(d1, d1), _inner(d2, d2)))
+
+
+@_kernel
 def _quadric_value(q, x):
     """x^T A x + 2 b.x + c for the quadric q = (A00 A01 A02 b0 A11 A12 b1 A22 b2 c)."""
     return (q[0] * x[0] * x[0] + 2.0 * q[1] * x[0] * x[1] + 2.0 * q[2] * x[0] * x[2] + 2.0 * q[3] * x[0]
@@ -851,12 +859,9 @@ def _collapse_kernel(V, F, W, target_faces, bound2, max_edge2, min_angle, cos_li
                     ok = False
                     break
                 sharpest = min(sharpest, s2)
-                if max_edge2 > 0.0:
-                    # Only the edges at a are new; q - p is zero for a itself.
-                    d0, d1, d2 = _minus(q0, p), _minus(q1, p), _minus(q2, p)
-                    if max(_inner(d0, d0), max(_inner(d1, d1), _inner(d2, d2))) > max_edge2:
-                        ok = False
-                        break
+                if max_edge2 > 0.0 and _longest_at(p, q0, q1, q2) > max_edge2:
+                    ok = False
+                    break
             if not ok:
                 break
         if ok and sharpest < floor2:
@@ -1196,11 +1201,9 @@ def _fit_sweep(V, F, fixed, vstart, vfaces, pstart, porder, P, B, min_angle, cos
             if not _face_change_ok(o0, o1, o2, q0, q1, q2, cos_limit, min_angle, sharp):
                 ok = False
                 break
-            if max_edge2 > 0.0:
-                d0, d1, d2 = _minus(q0, p), _minus(q1, p), _minus(q2, p)
-                if max(_inner(d0, d0), max(_inner(d1, d1), _inner(d2, d2))) > max_edge2:
-                    ok = False
-                    break
+            if max_edge2 > 0.0 and _longest_at(p, q0, q1, q2) > max_edge2:
+                ok = False
+                break
         if not ok:
             continue
         if track:
