@@ -43,8 +43,9 @@ _CORNEA_OFFSET = _LIMBUS_AXIAL - np.sqrt(CORNEA_RADIUS ** 2 - (IRIS_DIAMETER / 2
 CORNEA_PROTRUSION = _CORNEA_OFFSET + CORNEA_RADIUS - EYE_RADIUS   # m, ~1.1 mm beyond the sclera sphere
 
 
-def _surface_radius(alpha):
-    """Distance (m) from the eye centre to the surface along directions at polar angle alpha (rad) from -Y.
+def surface_radius(alpha: npt.ArrayLike) -> np.ndarray:
+    """Distance (metres, unit scale) from the eye centre to the surface along directions at polar angle alpha
+    (radians, any shape) from -Y, the eye's forward axis; same shape as alpha.
 
     The sclera sphere and the cornea sphere combined by a smooth maximum, so the limbus has no crease.
     """
@@ -98,10 +99,10 @@ def build_eyeball(resolution: int = 32) -> TriMesh:
     alphas = _polar_rings(n_rings)
     phis = np.linspace(0, 2 * np.pi, n_seg, endpoint=False)
     a, p = np.meshgrid(alphas, phis, indexing="ij")                 # (rings, segs)
-    r = _surface_radius(a)
+    r = surface_radius(a)
     # Polar axis is -Y; azimuth measured in the XZ plane from +X toward +Z.
     ring = np.stack([r * np.sin(a) * np.cos(p), -r * np.cos(a), r * np.sin(a) * np.sin(p)], axis=-1)
-    apex = np.array([[0.0, -_surface_radius(0.0), 0.0]])
+    apex = np.array([[0.0, -surface_radius(0.0), 0.0]])
     back = np.array([[0.0, EYE_RADIUS, 0.0]])
     vertices = np.concatenate([apex, ring.reshape(-1, 3), back])
     n_r = len(alphas)

@@ -14,6 +14,7 @@ from ..geometry.barycentric import barycentric
 from ..geometry.mesh import TriMesh
 from ..geometry.proximity import TriangleBvh, build_bvh, closest_points, ray_hits, winding_numbers
 from .affine import place_reference_skull
+from .skull_refinement import contain_parts, refine_affine, seat_eyes, skull_depths
 
 
 def bind_to_surface(skin: TriMesh, points: Mapping[str, np.ndarray],
@@ -61,7 +62,7 @@ def inside_skin(skin: TriMesh, points: npt.ArrayLike, directions: int = 64,
 
 def fit_head_to_scan(skin: TriMesh, picked: Mapping[str, npt.ArrayLike], generic: Head,
                      weights: Mapping[str, float] | None = None, name: str | None = None,
-                     timings: dict[str, float] | None = None) -> tuple[Head, dict[str, Any]]:
+                     timings: dict[str, float] | None = None, refine: bool = True) -> tuple[Head, dict[str, Any]]:
     """A Head on the scanned skin: the reference skull placed by the picked landmarks, the generic head's parts
     carried on it (paper §4.3).
 
@@ -75,6 +76,9 @@ def fit_head_to_scan(skin: TriMesh, picked: Mapping[str, npt.ArrayLike], generic
     Returns (head, report) with report: fit (place_reference_skull's), picked and transferred landmark names, their
     distances to the skin (off_surface_mm), parts_inside (per part: solid and enclosed fractions of its vertices,
     see inside_skin). timings: optional dict, given fit_s, bind_s and inside_s.
+    refine: after the landmark affine, the refinement of core.fitting.skull_refinement (ICP against the skin with
+    tissue-depth offsets, the skull pushed inside the skin by a smooth warp, the eyes seated behind the lids); its
+    report under "refinement" (and refine_s in timings). False: the paper's landmark affine alone.
     """
     timings = {} if timings is None else timings
     t = time.perf_counter()
@@ -84,6 +88,12 @@ def fit_head_to_scan(skin: TriMesh, picked: Mapping[str, npt.ArrayLike], generic
 
     t = time.perf_counter()
     bvh = build_bvh(skin.vertices, skin.faces)
+    refinement: dict[str, Any] = {}
+    if refine:
+        names = fit["names"]
+        A, refinement["icp"] = refine_affine(skin, A, generic, skull_depths(generic),
+                                             np.array([reference[k] for k in names]),
+                                             np.array([np.asarray(picked[k], float) for k in names]), bvh=bvh)
     transferred = {k: p @ A[:3, :3].T + A[:3, 3] for k, p in reference.items() if k not in picked}
     defined = {**{k: np.asarray(p, float).copy() for k, p in picked.items()}, **transferred}
     landmarks, off = bind_to_surface(skin, defined, bvh=bvh)
@@ -95,6 +105,11 @@ def fit_head_to_scan(skin: TriMesh, picked: Mapping[str, npt.ArrayLike], generic
                 bone_landmarks={k: np.array(p, float) for k, p in generic.bone_landmarks.items()},
                 tmj_origin=np.array(generic.tmj_origin, float), tmj_axis=np.array(generic.tmj_axis, float),
                 defined_landmarks=defined)
+    if refine:
+        refinement["containment"] = contain_parts(skin, head, bvh=bvh)
+        refinement["eyes"] = seat_eyes(skin, head)
+        timings["refine_s"] = time.perf_counter() - t
+        t = time.perf_counter()
     head.jaw_weights = jaw_weights(head.to_skull(skin.vertices))
     timings["bind_s"] = time.perf_counter() - t
     t = time.perf_counter()
@@ -105,4 +120,6 @@ def fit_head_to_scan(skin: TriMesh, picked: Mapping[str, npt.ArrayLike], generic
     timings["inside_s"] = time.perf_counter() - t
     report = dict(fit=fit, picked=sorted(picked), transferred=sorted(transferred),
                   off_surface_mm={k: d * 1000.0 for k, d in off.items()}, parts_inside=inside)
+    if refine:
+        report["refinement"] = refinement
     return head, report

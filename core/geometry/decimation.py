@@ -68,12 +68,14 @@ _MAX_JUMP = 1.5
 _RING = 256
 # The sweeps (_collapse_kernel's phase 0) run while more faces remain than this many times the target (or this
 # fraction of the input without one); each sweep's threshold is this quantile of the live edges' costs, estimated on
-# this many of them.
+# this many of them, and rises at least this much after a sweep that collapsed fewer than this fraction of the live
+# faces.
 _SWEEP_UNTIL = 4.0
 _SWEEP_UNTIL_FRACTION = 0.05
 _SWEEP_FRACTION = 0.1
 _SWEEP_SAMPLE = 4096
 _SWEEP_RISE = 1.5
+_SWEEP_STALL = 0.02
 # A flip must raise the smaller minimum angle of its two faces by this much (radians), so flips do not oscillate.
 _FLIP_GAIN = math.radians(0.5)
 # Flips keep the surface nearly where it was: the two faces' normals differ by at most this (degrees) before a flip,
@@ -754,9 +756,12 @@ def _collapse_kernel(V, F, W, target_faces, bound2, max_edge2, min_angle, cos_li
                 if cnt == 0:
                     break
                 srt = np.sort(sample[:cnt])
-                # Rising at least geometrically: edges the checks refuse stay among the cheapest and would hold the
-                # quantile back.
-                tau = max(srt[min(cnt - 1, int(sweep_fraction * cnt))], _SWEEP_RISE * tau)
+                # Never falling; and rising at least geometrically after a sweep that collapsed little: edges the
+                # checks refuse stay among the cheapest and would hold the quantile back. (Rising every sweep
+                # outruns the quantile on a large mesh, which needs many sweeps: the last ones then collapse in
+                # memory order whatever the cost.)
+                rise = 1.0 if made >= _SWEEP_STALL * live else _SWEEP_RISE
+                tau = max(srt[min(cnt - 1, int(sweep_fraction * cnt))], rise * tau)
                 if tau == np.inf:
                     phase = 1
                     continue

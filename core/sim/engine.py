@@ -49,8 +49,9 @@ JAW_WALL_REUSE = (0.05, 0.002)
 # A node that slides this far (m) along its wall gets a new one from the bone under it: a tangent plane stands for
 # a curved bone only nearby.
 WALL_REFRESH = 0.004
-# Rounds of the static solve with refreshed walls.
-STATIC_WALL_ROUNDS = 4
+# Rounds of the static solve with refreshed walls, at most (a round ends the solve when no node needs a new wall; four
+# left a lip node of the Lee Perry-Smith scan 2.8 mm inside the upper teeth in a hard tuck, eight settle it).
+STATIC_WALL_ROUNDS = 8
 # A node counts as back at rest (and may be frozen) within these.
 SETTLED_DISTANCE = 1e-6   # m
 SETTLED_SPEED = 1e-5      # m/s
@@ -616,8 +617,9 @@ class Engine:
         Solved in float64 on the needed region (the rest of the skin at rest) by Newton's method on the spring
         energy (core.sim.integrators.System.equilibrium), started from the rest pose; nodes that slid off their walls'
         reach get walls from the bone under them and the solve is repeated (up to STATIC_WALL_ROUNDS). Its figures
-        (residual_N, residual_rel, newton_iterations, cg_iterations, converged, wall_refreshes, active_nodes,
-        wall_s) land in stats.static. adopt=True makes the solution the engine's state (at rest) and
+        (residual_N, residual_rel, newton_iterations, cg_iterations, converged, wall_refreshes, unsettled_walls (nodes
+        that still wanted a new wall when the rounds ran out; they are projected onto it), active_nodes, wall_s) land
+        in stats.static. adopt=True makes the solution the engine's state (at rest) and
         the parameters current; otherwise the engine's state and parameters are left as they were.
         """
         p = self._params
@@ -669,7 +671,8 @@ class Engine:
             xs, vs = system.state(net.rest[idx])
             system.project(xs, vs)
             refreshed = 0
-            for _ in range(STATIC_WALL_ROUNDS):
+            unsettled = 0
+            for r in range(STATIC_WALL_ROUNDS):
                 info = system.equilibrium(xs, tol=tol)
                 if not self._has_bones:
                     break
@@ -680,11 +683,16 @@ class Engine:
                 bad[w] = self._slid(idx[w], xf[w]) | self._inside_solid(pose, xf[w], idx[w])
                 if not bad.any():
                     break
+                if r == STATIC_WALL_ROUNDS - 1:
+                    # Out of rounds: the last walls only project (off balance by a little, but out of the bone and
+                    # the teeth); the report says how many nodes that was.
+                    unsettled = int(bad.sum())
                 refreshed += self._refresh_walls(idx[bad], xf[bad])
                 system.set_walls(*self._walls(idx))
                 system.project(xs, vs)
             x[idx] = system.free(xs)
             info["wall_refreshes"] = refreshed
+            info["unsettled_walls"] = unsettled
         info["active_nodes"] = int(len(idx))
         return x, info
 

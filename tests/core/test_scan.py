@@ -119,8 +119,13 @@ def test_head_from_scan_binds_landmarks_and_carries_the_parts(scan_head, loaded,
         assert np.linalg.norm(positions[k] - landmarks[k]) < 0.0005, k
     assert set(report["transferred"]) == set(generic.landmarks) - set(REQUIRED)
     assert set(positions) == set(generic.landmarks)
+    warp = report["refinement"]["containment"]
     for role in ("cranium", "mandible", "teeth_upper", "teeth_lower", "tongue"):
-        assert np.array_equal(head.parts[role].vertices, generic.parts[role].vertices)   # skull frame, unchanged
+        # Skull frame: the generic parts, moved only by the containment warp, as far as its report says.
+        moved = np.linalg.norm(head.to_head(head.parts[role].vertices) - head.to_head(generic.parts[role].vertices),
+                               axis=1)
+        assert int((moved > 1e-6).sum()) == warp[role]["moved"]
+        assert moved.max() * 1000 <= warp[role]["max_move_mm"] + 1e-6
         assert head.parts[role] is not generic.parts[role]
     assert head.eye_mesh is not None and set(head.eye_centers) == {"L", "R"}
     # Eyes land in the eye region: between the inner and outer eye corners, behind them.
