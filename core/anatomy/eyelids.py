@@ -20,6 +20,15 @@ Finding the fissure:
   placed eyeball (its eyes are closed, or the eye does not fit the socket) has no fissure to close: that eye is
   skipped with the reason.
 
+Gaze (paper §4.1, lids following the eyes): looking down lowers the lids and looking up raises them. The upper lid
+follows the eye's vertical rotation nearly one to one (Becker & Fuchs 1988, "Lid-eye coordination during vertical gaze
+changes in man and monkey", J Neurophysiol 60(4):1227-1252: upper-lid and eye rotation matched within ~10 % over
++-30°); the lower lid moves far less, mostly in downgaze (gain `lower_gaze_gain`, 0.3 by default: a modelling
+choice, not a fitted figure). Each lid vertex turns by its weight times gain times the eye's pitch, about the same
+axis as the blink; a lid never travels more than `gaze_cap` of its own closure travel toward the other one, so the
+fissure never shuts by gaze alone. With a blink on top the two blend: closure c turns a vertex by
+c · blink angle + (1 - c) · gaze angle, so a full blink closes the lids wherever the eyes look.
+
 Frames: head frame, metres. Eyes take only the skull's uniform scale and their placed centre (paper §4.3 footnote),
 so the eye looks along the head frame's -Y and turns about its +X, like core.anatomy.eyes.place_eye. Lengths in
 EyelidParams are at the reference skull's size and scale with the head's uniform scale.
@@ -47,7 +56,8 @@ class EyelidParams:
     taller: margin to brow ~10-15 mm, to the cheek ~6-8 mm). lower_share: fraction of the fissure the lower lid
     closes (the upper lid closes the rest). clearance: the least gap kept between a moving lid vertex and the eye's
     surface. eye_tolerance: on a scan without an eye opening, skin within this distance of the eye's surface is
-    taken as the eye itself.
+    taken as the eye itself. upper_gaze_gain, lower_gaze_gain: lid rotation per unit of the eye's pitch (see the
+    module doc). gaze_cap: the largest share of its closure travel a lid covers by gaze.
     """
 
     upper_reach: float = 0.012
@@ -55,9 +65,13 @@ class EyelidParams:
     lower_share: float = 0.2
     clearance: float = 0.0003
     eye_tolerance: float = 0.00005
+    upper_gaze_gain: float = 1.0
+    lower_gaze_gain: float = 0.3
+    gaze_cap: float = 0.6
 
     def __post_init__(self):
-        for name in ("upper_reach", "lower_reach", "lower_share", "clearance", "eye_tolerance"):
+        for name in ("upper_reach", "lower_reach", "lower_share", "clearance", "eye_tolerance", "upper_gaze_gain",
+                     "lower_gaze_gain", "gaze_cap"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not np.isfinite(v):
                 raise MimeticError(f"eyelid parameters: {name} must be a finite number, got {v!r}")
@@ -66,7 +80,9 @@ class EyelidParams:
                 raise MimeticError(f"eyelid parameters: {name} must be positive (metres), got {getattr(self, name)}")
         if not 0 <= self.lower_share <= 1:
             raise MimeticError(f"eyelid parameters: lower_share must be in [0, 1], got {self.lower_share}")
-        for name in ("clearance", "eye_tolerance"):
+        if not 0 <= self.gaze_cap < 1:
+            raise MimeticError(f"eyelid parameters: gaze_cap must be in [0, 1), got {self.gaze_cap}")
+        for name in ("clearance", "eye_tolerance", "upper_gaze_gain", "lower_gaze_gain"):
             if getattr(self, name) < 0:
                 raise MimeticError(f"eyelid parameters: {name} must not be negative, got {getattr(self, name)}")
 
@@ -96,7 +112,8 @@ class Lid:
 class Eyelids:
     """Eyelid closure for one head's skin (n_skin vertices). lids: side -> Lid (a side may be missing; skipped says
     why). profile_alpha, profile_radius: the eye's surface as radius (m) against the angle (rad) from its view axis,
-    increasing angles, for the clearance test. clearance: metres."""
+    increasing angles, for the clearance test. clearance: metres. upper_gaze_gain, lower_gaze_gain, gaze_cap: how the
+    lids follow the gaze (EyelidParams)."""
 
     n_skin: int
     lids: dict
@@ -104,16 +121,22 @@ class Eyelids:
     profile_radius: np.ndarray
     clearance: float
     skipped: dict = field(default_factory=dict)
+    upper_gaze_gain: float = 1.0
+    lower_gaze_gain: float = 0.3
+    gaze_cap: float = 0.6
 
     def surface_radius(self, alpha: np.ndarray) -> np.ndarray:
         """Distance (m) from the eye centre to the eye's surface at angles alpha (rad) from the view axis."""
         return np.interp(alpha, self.profile_alpha, self.profile_radius)
 
-    def displace(self, positions: npt.ArrayLike, closure_L: float = 0.0, closure_R: float = 0.0) -> np.ndarray:
-        """The skin with the lids closed by closure_L / closure_R in [0, 1] (0 open as modelled, 1 shut).
+    def displace(self, positions: npt.ArrayLike, closure_L: float = 0.0, closure_R: float = 0.0,
+                 pitch_L: float = 0.0, pitch_R: float = 0.0) -> np.ndarray:
+        """The skin with the lids closed by closure_L / closure_R in [0, 1] (0 open as modelled, 1 shut) and
+        following the eyes' pitch_L / pitch_R (rad, positive up; core.anatomy.gaze) — see the module doc.
 
         positions: (n_skin, 3) float64 metres, head frame — the skin as simulated. Returns a new (n_skin, 3) float64
-        array; vertices outside the lids are copied bit for bit, and closure 0 returns the positions exactly.
+        array; vertices outside the lids are copied bit for bit, and closure 0 with pitch 0 returns the positions
+        exactly.
         """
         try:
             p = np.asarray(positions, dtype=np.float64)
@@ -123,18 +146,35 @@ class Eyelids:
             raise MimeticError(f"eyelids: positions must be ({self.n_skin}, 3), one row per skin vertex; "
                                f"got {p.shape}")
         out = p.copy()
-        for side, closure in (("L", closure_L), ("R", closure_R)):
+        for side, closure, pitch in (("L", closure_L, pitch_L), ("R", closure_R, pitch_R)):
             c = _check_closure(closure, side)
+            e = _check_pitch(pitch, side)
             lid = self.lids.get(side)
-            if lid is None or c == 0.0:
+            if lid is None or (c == 0.0 and e == 0.0):
                 continue
-            out[lid.vertices] = self._turn(p[lid.vertices], lid, c)
+            theta = c * lid.angles
+            if e != 0.0 and c < 1.0:
+                theta = theta + (1.0 - c) * self.gaze_angles(lid, e)
+            out[lid.vertices] = self._turn(p[lid.vertices], lid, theta)
         return out
 
-    def _turn(self, points, lid, closure):
-        """(k, 3) lid points turned by closure * lid.angles about the eye's x axis, kept clear of the eye."""
+    def gaze_angles(self, lid: Lid, pitch: float) -> np.ndarray:
+        """(k,) float64 radians each of lid.vertices turns (positive down) when the eye's pitch is `pitch` (rad,
+        positive up), with the lids open: weight x gain x -pitch, each lid stopping at gaze_cap of its closure
+        travel toward the other."""
+        down = -float(pitch)
+        upper = lid.angles > 0
+        # A vertex's closure travel is its angle over its weight: the margin's travel in that column.
+        travel = np.abs(lid.angles) / np.maximum(lid.weights, 1e-300)
+        move = np.where(upper, self.upper_gaze_gain * down, self.lower_gaze_gain * down)
+        cap = self.gaze_cap * travel
+        move = np.where(upper, np.minimum(move, cap), np.maximum(move, -cap))
+        return lid.weights * move
+
+    def _turn(self, points, lid, theta):
+        """(k, 3) lid points turned by theta ((k,) rad, positive down) about the eye's x axis, kept clear of the
+        eye."""
         q = points - lid.centre
-        theta = closure * lid.angles
         cos, sin = np.cos(theta), np.sin(theta)
         b, h = -q[:, 1], q[:, 2]                     # forward and up components
         # Lower the elevation atan2(h, b) by theta: a rotation about x, so x and the distance to the centre stay.
@@ -206,7 +246,8 @@ def build_eyelids(head: Head, params: EyelidParams | None = None,
     info["reason"] = "; ".join(skipped[s] for s in EYE_SIDES if s in skipped)
     if not lids:
         return None
-    return Eyelids(len(v), lids, alpha, radius, params.clearance * scale, skipped)
+    return Eyelids(len(v), lids, alpha, radius, params.clearance * scale, skipped, params.upper_gaze_gain,
+                   params.lower_gaze_gain, params.gaze_cap)
 
 
 # --- geometry ---------------------------------------------------------------------------------------------------
@@ -376,3 +417,13 @@ def _check_closure(value, side):
     if not (np.isfinite(c) and 0.0 <= c <= 1.0):
         raise MimeticError(f"eyelids: closure_{side} must be in [0, 1] (0 open, 1 shut), got {value!r}")
     return c
+
+
+def _check_pitch(value, side):
+    try:
+        e = float(value)
+    except (TypeError, ValueError) as exc:
+        raise MimeticError(f"eyelids: pitch_{side} must be a number of radians, got {value!r}") from exc
+    if not (np.isfinite(e) and abs(e) <= np.pi / 2):
+        raise MimeticError(f"eyelids: pitch_{side} must be within +-pi/2 radians (the eye's elevation), got {value!r}")
+    return e
