@@ -67,10 +67,38 @@ class Applier:
         self.head_motion = False
         if self.jaw is not None:
             self.jaw.rotation_mode = 'XYZ'
+        # Gaze (addon.eyes): set by the session when the head has a gaze target; the eyes' channels are put back.
+        self.gaze = None
+        self.saved_eyes = []
 
-    def apply(self, displacement, params):
-        """displacement: (n, 3) float32 metres; params: core.realtime.worker.COMPONENTS values."""
+    def follow(self, rig):
+        """Turn the eyes toward rig's target on every frame (and the lids with them when rig has eyelids)."""
+        self.gaze = rig
+        self.saved_eyes = [(eye, tuple(eye.rotation_euler), eye.rotation_mode) for eye in rig.eyes.values()]
+
+    def _look(self, t, blink):
+        """Aim the eyes at the target (read now: the artist may be moving it) at preview time t (s); the lids follow
+        into the buffer."""
+        from .eyes import parent_world
+
+        rig = self.gaze
+        world = parent_world(self.skin) @ np.array(self.skin.matrix_basis, float)
+        gazes = rig.at(np.array([t]), rig.to_head(rig.target_world(), world))
+        rig.apply(gazes)
+        if rig.eyelids is not None:
+            pitch = {s: float(g.pitch[0]) * (1.0 - blink) for s, g in gazes.items()}
+            x = rig.eyelids.displace(self.buffer, 0.0, 0.0, pitch.get("L", 0.0), pitch.get("R", 0.0))
+            self.buffer[:] = x
+
+    def apply(self, displacement, params, t=0.0):
+        """displacement: (n, 3) float32 metres; params: core.realtime.worker.COMPONENTS values; t: preview time (s),
+        the saccades' clock."""
         np.add(self.rest, displacement, out=self.buffer)
+        if params[2] or params[3] or params[4] or self.head_motion:
+            self.head_motion = True
+            self._head(params[2:5])
+        if self.gaze is not None:
+            self._look(t, float(params[5]))
         flat = self.buffer.ravel()
         if self.key_block is not None:
             self.key_block.points.foreach_set("co", flat)
@@ -83,9 +111,6 @@ class Applier:
         jaw = self.recent[-1 - min(behind, len(self.recent) - 1)] if behind else params[0]
         if self.jaw is not None:
             self.jaw.rotation_euler[0] = float(jaw)
-        if params[2] or params[3] or params[4] or self.head_motion:
-            self.head_motion = True
-            self._head(params[2:5])
 
     def _head(self, rotation):
         from mathutils import Euler, Matrix, Vector
@@ -111,6 +136,9 @@ class Applier:
             self.jaw.rotation_mode = mode
             self.jaw.rotation_euler = rot
             self.jaw.location = loc
+        for eye, rot, mode in self.saved_eyes:
+            eye.rotation_mode = mode
+            eye.rotation_euler = rot
         loc, rot, mode, _ = self.saved_skin
         self.skin.rotation_mode = mode
         self.skin.location = loc
@@ -152,13 +180,20 @@ class PreviewSession:
             self.inputs = LiveInputs(muscles, jaw, slide, blink=blink, head_motion=head_motion, seed=seed)
         else:
             raise MimeticError(f"preview: unknown source '{source}' (known: sliders, line)")
-        eyelids = build_eyelids(head) if (blink or source == "line") else None
+        from .eyes import GazeRig, gaze_target
+
+        # Lazy: a head without a gaze target builds no rig and computes no gaze.
+        target = gaze_target(skin)
+        follow = target is not None and skin.mimetic.eyes.lids_follow
+        eyelids = build_eyelids(head) if (blink or source == "line" or follow) else None
         rest = self.engine.network.rest
         self.ring = KeyFrameRing(ring_size, len(rest), len(COMPONENTS))
-        self.worker = SimulationWorker(self.engine, self.ring, self.inputs, dt=keyframe_s, eyelids=eyelids,
-                                       slow_s=slow_s)
+        self.worker = SimulationWorker(self.engine, self.ring, self.inputs, dt=keyframe_s,
+                                       eyelids=eyelids if (blink or source == "line") else None, slow_s=slow_s)
         self.interpolator = Interpolator(self.ring)
         self.applier = Applier(skin, rest, head, render_threads)
+        if target is not None:
+            self.applier.follow(GazeRig(skin, eyelids=eyelids if follow else None))
         self.displayed = 0
         self.main_s = 0.0
         self.last = None
@@ -198,7 +233,8 @@ class PreviewSession:
         result = self.interpolator.sample(now)
         self.last = result
         if result.started:
-            self.applier.apply(self.interpolator.displacements, self.interpolator.params)
+            self.applier.apply(self.interpolator.displacements, self.interpolator.params,
+                               now - (self.started or now))
         self.displayed += 1
         self.main_s += time.perf_counter() - t0
         return result

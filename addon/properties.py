@@ -166,6 +166,37 @@ class MIMETIC_PG_speech(bpy.types.PropertyGroup):
     report: StringProperty(name="Report", description="The last bake's figures (JSON)")
 
 
+def _is_empty(_pg, obj):
+    return obj.type == 'EMPTY'
+
+
+def _pupil_changed(pg, context):
+    from . import eyes
+    eyes.pupil_changed(pg, context)
+
+
+def _target_changed(pg, context):
+    from . import eyes
+    eyes.target_changed(pg, context)
+
+
+class MIMETIC_PG_eyes(bpy.types.PropertyGroup):
+    """The eyes of a head (on its skin; addon.eyes): what they look at, their saccades, the lids following them and
+    the pupil. The gaze itself is the eye objects' rotation channels."""
+
+    gaze_target: PointerProperty(type=bpy.types.Object, name="Gaze Target", poll=_is_empty, update=_target_changed,
+                                 description="The Empty the eyes look at (none: the eyes keep their own rotation)")
+    saccades: BoolProperty(name="Saccades", default=True,
+                           description="Small fast jumps of fixation about the target (main sequence, seeded)")
+    saccade_seed: IntProperty(name="Saccade Seed", default=0, min=0, description="Seed of the saccades")
+    lids_follow: BoolProperty(name="Lids Follow Gaze", default=True,
+                              description="The upper lid lowers when the eyes look down and rises when they look up")
+    pupil_mm: FloatProperty(name="Pupil", description="Pupil diameter (the eye material reads it through a driver)",
+                            default=3.5, min=2.0, max=8.0, precision=2, update=_pupil_changed)
+    note: StringProperty(name="Note", description="What the last aim of the eyes said (target out of range, behind "
+                                                  "the head, ...)")
+
+
 class MIMETIC_PG_object(bpy.types.PropertyGroup):
     """Mimetic's data on an object. Only `role` matters on parts; the head fields are used on the skin."""
 
@@ -208,11 +239,12 @@ class MIMETIC_PG_object(bpy.types.PropertyGroup):
     pose_error: StringProperty(name="Pose Error", description="Why the last automatic pose failed (empty: it did "
                                                               "not)")
     speech: PointerProperty(type=MIMETIC_PG_speech, name="Speech")
+    eyes: PointerProperty(type=MIMETIC_PG_eyes, name="Eyes")
 
 
 # Dependencies first: a PropertyGroup must be registered before a property that points at it.
 CLASSES = (MIMETIC_PG_landmark, MIMETIC_PG_point, MIMETIC_PG_muscle, MIMETIC_PG_connection, MIMETIC_PG_speech,
-           MIMETIC_PG_object)
+           MIMETIC_PG_eyes, MIMETIC_PG_object)
 
 
 def register_properties():

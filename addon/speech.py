@@ -6,6 +6,12 @@ Modes (core.bake): `exact` — one shape key per frame, its value 1 at its frame
 sub-frames blend neighbouring frames); `compressed` — K keys from an SVD and their weights; `muscles` — one key per
 articulator parameter at full value plus one for the blink, weights from the curves.
 
+Eyes (addon.eyes), only for a head with a gaze target: each eye's rotation keyed toward the target frame by frame
+(the target read per frame when it is animated, the head motion compensated, saccades seeded by the bake's seed), and
+the lids following the gaze as shape keys (addon.eyes.LID_KEY_PREFIX) weighted by the eyes' pitch and faded out by
+the blink. The teeth and tongue brightness follows the keyed jaw through its material driver; the pupil is the
+head's own channel (skin.mimetic.eyes.pupil_mm), left as the artist keyed it.
+
 Render meshes bound to the skin (addon.cage) get the same keys, deformed from the skin's, with curves of their own.
 
 What is kept: the user's shape keys, actions and NLA tracks. The bake lives in its own actions ("Mimetic Speech …"),
@@ -154,6 +160,7 @@ def _bake_targets(skin):
         targets.append(skin.data.shape_keys)
     if "MANDIBLE" in objs:
         targets.append(objs["MANDIBLE"])
+    targets += [objs[r] for r in ("EYE_L", "EYE_R") if r in objs]
     return targets + cage.render_shape_keys(skin)
 
 
@@ -198,11 +205,13 @@ class BakePlan:
     (basis (k, n, 3) metres, or None for exact), their weights (frames, k), key names, viseme displacements, the
     report."""
 
-    def __init__(self, source, mode, start_frame, perf, curves, head, basis, weights, names, visemes, report):
+    def __init__(self, source, mode, start_frame, perf, curves, head, basis, weights, names, visemes, report,
+                 gaze=None):
         self.source, self.mode, self.start_frame = source, mode, int(start_frame)
         self.perf, self.curves, self.head = perf, curves, head
         self.basis, self.weights, self.names, self.visemes = basis, weights, names, visemes
         self.report = report
+        self.gaze = gaze          # GazePlan or None (no gaze target)
 
     @property
     def frames(self):
@@ -238,8 +247,65 @@ def plan_bake(skin, source, mode="exact", keys=16, start_frame=1, seed=0, blink=
                              progress=lambda i, n: say(0.8 * i / n, "simulating"))
     if blink and baked.eyelids is None:
         report["warnings"].append(f"head '{skin.name}' has no eyelids Mimetic can close: no blinks")
+    t = time.perf_counter()
+    gaze = plan_gaze(skin, head, baked.curves, int(start_frame), int(seed), baked.eyelids, scene)
+    if gaze is not None:
+        stages["gaze_s"] = time.perf_counter() - t
+        report["gaze"] = gaze.report
+        report["warnings"].extend(gaze.notes)
     return BakePlan(source, mode, start_frame, baked.perf, baked.curves, head, baked.basis, baked.weights,
-                    baked.names, baked.visemes, report)
+                    baked.names, baked.visemes, report, gaze)
+
+
+class GazePlan:
+    """The eyes' part of a bake: eulers side -> (frames, 3) XYZ rad; lid_keys (k, n, 3) metres and lid_weights
+    (frames, k), or None without lids; notes (clamped, behind...); report (figures)."""
+
+    def __init__(self, eulers, lid_keys, lid_weights, notes, report):
+        self.eulers, self.lid_keys, self.lid_weights = eulers, lid_keys, lid_weights
+        self.notes, self.report = notes, report
+
+
+def plan_gaze(skin, head, curves, start_frame, seed, eyelids=None, scene=None):
+    """The GazePlan of a bake for the head with skin `skin`, or None when it has no gaze target (nothing computed).
+    The target is read at every frame when it is animated; the eyes compensate the bake's head motion."""
+    from ..core.anatomy.eyelids import build_eyelids
+    from . import eyes
+
+    if eyes.gaze_target(skin) is None:
+        return None
+    scene = scene or bpy.context.scene
+    settings = skin.mimetic.eyes
+    rig = eyes.GazeRig(skin, seed=seed)
+    frames = start_frame + np.arange(curves.frames, dtype=np.float64)
+    world = eyes.parent_world(skin)[None] @ _head_matrices(skin, head, curves.head_rotation)
+    targets = rig.to_head(eyes.target_path(rig.target, frames, scene), world)
+    gazes = rig.at(curves.times, targets)
+    notes = sorted({g.note for g in gazes.values() if g.note})
+    report = {"target": rig.target.name, "saccades": rig.saccades is not None,
+              "clamped_frames": int(np.any([g.clamped for g in gazes.values()], axis=0).sum()),
+              "behind_frames": int(np.any([g.behind for g in gazes.values()], axis=0).sum())}
+    lid_keys = lid_weights = None
+    if settings.lids_follow:
+        lids = eyelids if eyelids is not None else build_eyelids(head)
+        if lids is None:
+            notes.append(f"head '{skin.name}' has no eyelids Mimetic can move: the lids do not follow the gaze")
+        else:
+            pitch = rig.pitch(gazes)
+            rest = np.asarray(head.skin.vertices, np.float64)
+            lid_keys = eyes.lid_key_displacements(lids, rest)
+            lid_weights = eyes.lid_weights(pitch) * (1.0 - curves.blink)[:, None]
+            # The keys blend linearly between knots; measure that against the lids turned exactly, at rest.
+            exact = np.stack([lids.displace(rest, 0.0, 0.0, p, p) - rest for p in pitch])
+            blended = np.einsum("tk,kni->tni", eyes.lid_weights(pitch), lid_keys)
+            err = np.linalg.norm(exact - blended, axis=2)
+            report["lid_keys"] = len(lid_keys)
+            report["lid_blend_max_mm"] = float(err.max() * 1e3)
+            report["pitch_range_deg"] = [float(np.degrees(pitch.min())), float(np.degrees(pitch.max()))]
+            if len(gazes) == 2:
+                report["pitch_l_r_max_deg"] = float(np.degrees(np.abs(gazes["L"].pitch - gazes["R"].pitch).max()))
+    eulers = {s: g.euler() for s, g in gazes.items()}
+    return GazePlan(eulers, lid_keys, lid_weights, notes, report)
 
 
 def apply_bake(skin, plan, scene=None, progress=None):
@@ -259,6 +325,9 @@ def apply_bake(skin, plan, scene=None, progress=None):
     try:
         if posed:
             pose.reset_pose(skin)
+        if plan.gaze is not None:
+            from .eyes import ensure_shading
+            ensure_shading(skin)
         record = _write(skin, scene, plan, frames, made)
         if old is not None:
             remove_bake(skin, scene, old)
@@ -333,6 +402,14 @@ def _write(skin, scene, plan, frames, made):
             kb = add_key(label, basis[j], lo)
             keys.append(kb.name)
             _curve(fcurves, f'key_blocks["{kb.name}"].value', 0, frames, weights[:, j])
+    gaze = plan.gaze
+    if gaze is not None and gaze.lid_keys is not None:
+        from .eyes import LID_KEY_PREFIX, LID_KNOTS_DEG
+
+        for j, deg in enumerate(LID_KNOTS_DEG):
+            kb = add_key(f"{LID_KEY_PREFIX[len(KEY_PREFIX):]}{deg:+.0f}", gaze.lid_keys[j])
+            keys.append(kb.name)
+            _curve(fcurves, f'key_blocks["{kb.name}"].value', 0, frames, gaze.lid_weights[:, j])
     for name, displacement in viseme_poses.items():
         keys.append(add_key("viseme " + name, displacement).name)
     _push_to_track(key, action, slot, frames[0], made)
@@ -358,6 +435,18 @@ def _write(skin, scene, plan, frames, made):
         _curve(fc, "rotation_euler", 0, frames, perf.jaw_rotation)
         _push_to_track(jaw, a, s, frames[0], made)
         actions.append(a.name)
+    if gaze is not None:
+        for side, euler in gaze.eulers.items():
+            eye = objs.get("EYE_" + side)
+            if eye is None:
+                continue
+            eye.rotation_mode = 'XYZ'
+            a, fc, s = _new_action(f"{TEMP_PREFIX}Speech Eye {side}", 'OBJECT', eye)
+            made.append(("action", a.name))
+            for c in range(3):
+                _curve(fc, "rotation_euler", c, frames, euler[:, c])
+            _push_to_track(eye, a, s, frames[0], made)
+            actions.append(a.name)
     if np.any(curves.head_rotation != 0):
         a, fc, s = _new_action(TEMP_PREFIX + "Speech Head", 'OBJECT', skin)
         made.append(("action", a.name))
@@ -385,22 +474,32 @@ def _write(skin, scene, plan, frames, made):
             "start_frame": int(frames[0])}
 
 
-def _head_channels(skin, head, rotation):
-    """(frames, 3) location and (frames, 3) XYZ Euler of the skin object: its current transform times the head
-    motion about core.speech's pivot, frame by frame."""
+def _head_matrices(skin, head, rotation):
+    """(frames, 4, 4) float64 matrix_basis of the skin object: its current one times the head motion (frames, 3)
+    XYZ rad about core.speech's pivot."""
     from mathutils import Euler, Matrix, Vector
 
     from ..core.speech.performance import head_pivot
 
     p = Vector(head_pivot(head))
     base = skin.matrix_basis.copy()
+    out = np.empty((len(rotation), 4, 4))
+    for i, r in enumerate(rotation):
+        R = Euler((float(r[0]), float(r[1]), float(r[2])), 'XYZ').to_matrix().to_4x4()
+        out[i] = np.array(base @ Matrix.Translation(p) @ R @ Matrix.Translation(-p))
+    return out
+
+
+def _head_channels(skin, head, rotation):
+    """(frames, 3) location and (frames, 3) XYZ Euler of the skin object: its current transform times the head
+    motion about core.speech's pivot, frame by frame."""
+    from mathutils import Matrix
+
     loc = np.empty((len(rotation), 3))
     rot = np.empty((len(rotation), 3))
     prev = None
-    for i, r in enumerate(rotation):
-        R = Euler((float(r[0]), float(r[1]), float(r[2])), 'XYZ').to_matrix().to_4x4()
-        M = base @ Matrix.Translation(p) @ R @ Matrix.Translation(-p)
-        t, q, _ = M.decompose()
+    for i, M in enumerate(_head_matrices(skin, head, rotation)):
+        t, q, _ = Matrix([list(row) for row in M]).decompose()
         e = q.to_euler('XYZ', prev) if prev is not None else q.to_euler('XYZ')
         prev = e
         loc[i] = t

@@ -206,6 +206,32 @@ class MIMETIC_PT_speech(_HeadPanel, bpy.types.Panel):
                 col.label(text=f"Error: {r['rms_mm']:.3f} mm RMS, {r['max_mm']:.3f} mm max")
 
 
+class MIMETIC_PT_eyes(_HeadPanel, bpy.types.Panel):
+    """Eyes (addon.eyes): the gaze target, saccades, lids following the gaze, the pupil; what the last aim said."""
+
+    bl_idname = "MIMETIC_PT_eyes"
+    bl_label = "Eyes"
+    bl_parent_id = "MIMETIC_PT_head"
+    bl_options = {'DEFAULT_CLOSED'}
+
+    def draw(self, context):
+        layout = self.layout
+        e = head_root(context.active_object).mimetic.eyes
+        row = layout.row(align=True)
+        row.prop(e, "gaze_target", text="Target")
+        row.operator("mimetic.add_gaze_target", text="", icon='ADD')
+        col = layout.column(align=True)
+        row = col.row(align=True)
+        row.prop(e, "saccades", toggle=True)
+        row.prop(e, "lids_follow", toggle=True)
+        if e.saccades:
+            col.prop(e, "saccade_seed")
+        layout.prop(e, "pupil_mm")
+        layout.operator("mimetic.aim_eyes", icon='HIDE_OFF')
+        if e.note:
+            layout.label(text=e.note, icon='INFO')
+
+
 class MIMETIC_PT_scan(_Sidebar, bpy.types.Panel):
     """A mesh that is not (yet) a Mimetic head: the scan steps, and the figures of the step that made it."""
 
@@ -244,4 +270,5 @@ class MIMETIC_PT_scan(_Sidebar, bpy.types.Panel):
                                    f"{step['longest_over_mean_edge']:.1f}× mean")
 
 
-CLASSES = (MIMETIC_PT_head, MIMETIC_PT_scan, MIMETIC_PT_muscles, MIMETIC_PT_muscle_editor, MIMETIC_PT_speech)
+CLASSES = (MIMETIC_PT_head, MIMETIC_PT_eyes, MIMETIC_PT_scan, MIMETIC_PT_muscles, MIMETIC_PT_muscle_editor,
+           MIMETIC_PT_speech)

@@ -87,7 +87,18 @@ class SaccadeParams:
         if t.size == 0:
             return out
         on, points = _events_until(self, _check_seed(seed), float(max(t.max(), 0.0)))
-        s = self._saccades(on, points)
+        return self.evaluate(self._saccades(on, points), t)
+
+    def evaluate(self, s: "Saccades", times: ArrayLike) -> np.ndarray:
+        """(T, 2) float64 offsets (rad) of the saccades `s` (from events) at `times` ((T,) s); after the last
+        event's saccade the eye stays on its point (draw the events far enough ahead)."""
+        t = _check_times(times)
+        out = np.zeros((len(t), 2))
+        if t.size == 0:
+            return out
+        if len(s.onsets) == 0:
+            out[:] = np.deg2rad(s.points[0])
+            return out
         k = np.searchsorted(s.onsets, t, side="right") - 1          # the last saccade begun at or before t
         before = k < 0
         kk = np.maximum(k, 0)

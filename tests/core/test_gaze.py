@@ -199,7 +199,7 @@ def test_lids_follow_the_gaze(head, eyelids, pitch_deg):
     v = head.skin.vertices
     pitch = np.radians(pitch_deg)
     out = eyelids.displace(v, 0.0, 0.0, pitch, pitch)
-    for side, lid in eyelids.lids.items():
+    for lid in eyelids.lids.values():
         before = _elevation(v[lid.vertices], lid.centre)
         after = _elevation(out[lid.vertices], lid.centre)
         change = after - before                                           # rad, positive = up
@@ -218,7 +218,7 @@ def test_lids_follow_the_gaze(head, eyelids, pitch_deg):
         others = np.setdiff1d(np.arange(len(v)), lid.vertices)
         assert np.array_equal(out[others][:10], v[others][:10])
     # The fissure stays open: the upper margin above the lower one at every column, for every gaze.
-    for side, lid in eyelids.lids.items():
+    for lid in eyelids.lids.values():
         up = out[lid.upper_margin[1:-1]]
         low = out[lid.lower_margin[1:-1]]
         x = np.linspace(max(up[:, 0].min(), low[:, 0].min()), min(up[:, 0].max(), low[:, 0].max()), 9)[1:-1]
