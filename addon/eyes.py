@@ -25,10 +25,10 @@ PUPIL_NODE = "Mimetic Pupil"
 MOUTH_NODE = "Mimetic Mouth Opening"
 BRIGHTNESS_NODE = "Mimetic Brightness"
 LID_KEY_PREFIX = "Mimetic lids gaze "
-# Gaze pitches (degrees) of the lid keys: the vertical range of core.anatomy.gaze.GazeLimits in 15° steps; linear
-# blending between two keys 15° apart of a lid turning about the eye centre errs by r (1 - cos 7.5°) ~ 0.1 mm at
-# r = 12 mm.
-LID_KNOTS_DEG = (-45.0, -30.0, -15.0, 15.0, 30.0)
+# Gaze pitches (degrees) of the lid keys: the vertical range of core.anatomy.gaze.GazeLimits in 7.5° steps. The keys
+# blend linearly between knots while the lids turn about the eye centre and saturate (core.anatomy.eyelids); on the
+# generic head the blend errs by at most 0.06 mm over -45..30° (0.24 mm with 15° steps), which the bake reports.
+LID_KNOTS_DEG = (-45.0, -37.5, -30.0, -22.5, -15.0, -7.5, 7.5, 15.0, 22.5, 30.0)
 EYE_ROLES = {"L": "EYE_L", "R": "EYE_R"}
 
 

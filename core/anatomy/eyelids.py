@@ -25,8 +25,8 @@ follows the eye's vertical rotation nearly one to one (Becker & Fuchs 1988, "Lid
 changes in man and monkey", J Neurophysiol 60(4):1227-1252: upper-lid and eye rotation matched within ~10 % over
 +-30°); the lower lid moves far less, mostly in downgaze (gain `lower_gaze_gain`, 0.3 by default: a modelling
 choice, not a fitted figure). Each lid vertex turns by its weight times gain times the eye's pitch, about the same
-axis as the blink; a lid never travels more than `gaze_cap` of its own closure travel toward the other one, so the
-fissure never shuts by gaze alone. With a blink on top the two blend: closure c turns a vertex by
+axis as the blink; toward the other lid the turn saturates smoothly (cap · tanh(turn / cap)) at `gaze_cap` of the
+lid's own closure travel, so the fissure never shuts by gaze alone. With a blink on top the two blend: closure c turns a vertex by
 c · blink angle + (1 - c) · gaze angle, so a full blink closes the lids wherever the eyes look.
 
 Frames: head frame, metres. Eyes take only the skull's uniform scale and their placed centre (paper §4.3 footnote),
@@ -160,16 +160,18 @@ class Eyelids:
 
     def gaze_angles(self, lid: Lid, pitch: float) -> np.ndarray:
         """(k,) float64 radians each of lid.vertices turns (positive down) when the eye's pitch is `pitch` (rad,
-        positive up), with the lids open: weight x gain x -pitch, each lid stopping at gaze_cap of its closure
-        travel toward the other."""
+        positive up), with the lids open: weight x gain x -pitch, saturating (cap · tanh(move / cap)) at gaze_cap
+        of the lid's closure travel toward the other lid."""
         down = -float(pitch)
         upper = lid.angles > 0
         # A vertex's closure travel is its angle over its weight: the margin's travel in that column.
         travel = np.abs(lid.angles) / np.maximum(lid.weights, 1e-300)
         move = np.where(upper, self.upper_gaze_gain * down, self.lower_gaze_gain * down)
-        cap = self.gaze_cap * travel
-        move = np.where(upper, np.minimum(move, cap), np.maximum(move, -cap))
-        return lid.weights * move
+        cap = np.maximum(self.gaze_cap * travel, 1e-12)
+        # Toward the other lid the travel saturates smoothly at the cap (tanh: slope 1 at 0, no kink, so the lid
+        # keys of a bake blend it well); away from it the lid follows the gain.
+        toward = np.where(upper, move > 0, move < 0)
+        return lid.weights * np.where(toward, cap * np.tanh(move / cap), move)
 
     def _turn(self, points, lid, theta):
         """(k, 3) lid points turned by theta ((k,) rad, positive down) about the eye's x axis, kept clear of the

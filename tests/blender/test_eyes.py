@@ -204,3 +204,115 @@ def test_the_pupil_property_drives_the_eye_material(addon):
     assert _evaluated_value(mat, eyes.PUPIL_NODE) == pytest.approx(2.5)
     # It is an animatable channel of the head.
     assert skin.keyframe_insert("mimetic.eyes.pupil_mm", frame=1)
+
+
+# --- the speech bake and the Live Preview (the generic head, muscles built) ------------------------------------
+
+def _track():
+    from mimetic.core.speech.phones import PhoneTrack, Segment
+
+    segs, t = [Segment(0.0, 0.2, "sil", "sil", 1)], 0.2
+    for i, p in enumerate("hh ah l ow".split()):
+        segs.append(Segment(t, t + 0.12, p, p, i + 2))
+        t += 0.12
+    segs.append(Segment(t, t + 0.2, "sil", "sil", 9))
+    return PhoneTrack(segs, "<test>", "csv", t + 0.2)
+
+
+def _evaluated_skin(skin):
+    dg = bpy.context.evaluated_depsgraph_get()
+    me = skin.evaluated_get(dg).data
+    co = np.empty(3 * len(me.vertices), np.float32)
+    me.vertices.foreach_get("co", co)
+    return co.reshape(-1, 3).astype(np.float64)
+
+
+def test_the_bake_keys_the_eyes_and_the_lids_following_them(skin):
+    from mimetic.addon import speech as asp
+    from mimetic.core.anatomy.eyelids import build_eyelids
+
+    scene = bpy.context.scene
+    objs = head_objects(skin)
+    centre = np.mean([np.array(objs[r].matrix_world.translation) for r in ("EYE_L", "EYE_R")], axis=0)
+    # A target moving from 30° down to straight ahead over the line: the lids must follow it up.
+    target = _empty(centre + np.array([0.05, -0.6, -0.35]))
+    skin.mimetic.eyes.gaze_target = target
+    skin.mimetic.eyes.saccades = False
+    target.keyframe_insert("location", frame=1)
+    target.location = centre + np.array([0.0, -0.6, 0.0])
+    target.keyframe_insert("location", frame=20)
+    plan = asp.plan_bake(skin, asp.SpeechInput(_track()), mode="exact", start_frame=1, seed=3, blink=False,
+                         head_motion=True)
+    assert plan.gaze is not None and plan.report["gaze"]["lid_keys"] == len(eyes.LID_KNOTS_DEG)
+    assert plan.report["gaze"]["lid_blend_max_mm"] < 0.1
+    asp.apply_bake(skin, plan)
+    lids = build_eyelids(plan.head)
+    worst_sight, worst_lid = 0.0, 0.0
+    for i in range(0, plan.curves.frames, 3):
+        scene.frame_set(1 + i)
+        for r in ("EYE_L", "EYE_R"):
+            worst_sight = max(worst_sight, _sight_error_deg(objs[r], target))
+        pitch = [float(plan.gaze.eulers[s][i, 0]) * -1.0 for s in ("L", "R")]
+        exact = lids.displace(plan.perf.positions[i], 0.0, 0.0, *pitch)
+        worst_lid = max(worst_lid, float(np.abs(_evaluated_skin(skin) - exact).max()))
+    assert worst_sight < 0.5                       # the eyes compensate the head motion and follow the moving target
+    assert worst_lid < 2e-4                        # the lid keys play back the lids turned exactly, within 0.2 mm
+    scene.frame_set(1)
+    first = _evaluated_skin(skin)
+    scene.frame_set(1 + plan.curves.frames - 1)
+    last = _evaluated_skin(skin)
+    top = lids.lids["L"].upper_margin[len(lids.lids["L"].upper_margin) // 2]
+    # Looking down at first (lid lower), ahead at the end: the upper lid's middle rose by millimetres.
+    assert (last[top, 2] - first[top, 2]) * 1e3 > 1.0
+    # Re-baking replaces the eye tracks; removing the bake removes them.
+    asp.remove_bake(skin)
+    for r in ("EYE_L", "EYE_R"):
+        ad = objs[r].animation_data
+        assert ad is None or not [t for t in ad.nla_tracks if t.name == asp.TRACK]
+    key = skin.data.shape_keys
+    assert not [k for k in key.key_blocks if k.name.startswith(eyes.LID_KEY_PREFIX)]
+
+
+def test_a_bake_without_gaze_target_computes_no_gaze(skin):
+    from mimetic.addon import speech as asp
+
+    plan = asp.plan_bake(skin, asp.SpeechInput(_track()), mode="compressed", keys=4, blink=False, head_motion=False)
+    assert plan.gaze is None and "gaze" not in plan.report
+    asp.apply_bake(skin, plan)
+    objs = head_objects(skin)
+    assert all(objs[r].animation_data is None for r in ("EYE_L", "EYE_R"))
+    assert not [k for k in skin.data.shape_keys.key_blocks if k.name.startswith(eyes.LID_KEY_PREFIX)]
+
+
+def test_the_live_preview_drives_the_eyes_and_puts_them_back(skin):
+    from mimetic.addon import live
+
+    objs = head_objects(skin)
+    centre = np.mean([np.array(objs[r].matrix_world.translation) for r in ("EYE_L", "EYE_R")], axis=0)
+    target = _empty(centre + np.array([-0.2, -0.8, -0.3]))
+    skin.mimetic.eyes.gaze_target = target
+    skin.mimetic.eyes.saccades = False
+    for r in ("EYE_L", "EYE_R"):
+        objs[r].rotation_euler = (0.0, 0.0, 0.0)
+    before = positions = None
+    co = np.empty(3 * len(skin.data.vertices), np.float32)
+    skin.data.attributes["position"].data.foreach_get("vector", co)
+    before = co.copy()
+    session = live.PreviewSession(skin, head_motion=True, seed=2).start()
+    try:
+        for _ in range(5):
+            session.tick()
+        # The artist moves the target while the preview runs: the eyes follow on the next frame.
+        target.location = centre + np.array([0.25, -0.8, 0.1])
+        bpy.context.view_layer.update()
+        session.tick()
+        for r in ("EYE_L", "EYE_R"):
+            assert _sight_error_deg(objs[r], target) < 0.5
+        positions = session.applier.buffer.copy()
+    finally:
+        session.stop()
+    assert positions is not None
+    for r in ("EYE_L", "EYE_R"):
+        assert tuple(objs[r].rotation_euler) == (0.0, 0.0, 0.0)
+    skin.data.attributes["position"].data.foreach_get("vector", co)
+    assert np.array_equal(co, before)

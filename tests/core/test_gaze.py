@@ -206,10 +206,11 @@ def test_lids_follow_the_gaze(head, eyelids, pitch_deg):
         upper = lid.angles > 0
         margin_up = np.isin(lid.vertices, lid.upper_margin) & upper
         margin_low = np.isin(lid.vertices, lid.lower_margin) & ~upper
-        # Independent expectation at the margins (weight 1): gain x pitch, unless the lid reached its cap.
-        travel = np.abs(lid.angles) / lid.weights
-        exp_up = np.where(pitch < 0, -np.minimum(-pitch, 0.6 * travel), pitch)
-        exp_low = np.where(pitch > 0, np.minimum(0.3 * pitch, 0.6 * travel), 0.3 * pitch)
+        # Expectation at the margins (weight 1): gain x pitch, saturating toward the other lid at 0.6 of the travel.
+        cap = 0.6 * np.abs(lid.angles) / lid.weights
+        exp_up = np.where(pitch < 0, -cap * np.tanh(-pitch / cap), pitch)
+        exp_low = np.where(pitch > 0, cap * np.tanh(0.3 * pitch / cap), 0.3 * pitch)
+        assert np.all(np.abs(change) <= np.abs(pitch) + 1e-12)
         assert np.allclose(change[margin_up], exp_up[margin_up], atol=1e-9)
         assert np.allclose(change[margin_low], exp_low[margin_low], atol=1e-9)
         # The sign: down-gaze lowers both lids, up-gaze raises them.
