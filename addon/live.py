@@ -72,9 +72,11 @@ class Applier:
         self.saved_eyes = []
 
     def follow(self, rig):
-        """Turn the eyes toward rig's target on every frame (and the lids with them when rig has eyelids)."""
+        """Turn the eyes toward rig's target on every frame (and the lids with them when rig has eyelids); the
+        pupil shows its unrest (core.speech.pupil) about the head's pupil size."""
         self.gaze = rig
         self.saved_eyes = [(eye, tuple(eye.rotation_euler), eye.rotation_mode) for eye in rig.eyes.values()]
+        self.saved_pupil = float(self.skin.mimetic.eyes.pupil_mm)
 
     def _look(self, t, blink):
         """Aim the eyes at the target (read now: the artist may be moving it) at preview time t (s); the lids follow
@@ -85,6 +87,9 @@ class Applier:
         world = parent_world(self.skin) @ np.array(self.skin.matrix_basis, float)
         gazes = rig.at(np.array([t]), rig.to_head(rig.target_world(), world))
         rig.apply(gazes)
+        from ..core.speech.pupil import pupil_unrest
+
+        self.skin.mimetic.eyes.pupil_mm = float(pupil_unrest(np.array([t]), rig.seed, self.saved_pupil)[0])
         if rig.eyelids is not None:
             pitch = {s: float(g.pitch[0]) * (1.0 - blink) for s, g in gazes.items()}
             x = rig.eyelids.displace(self.buffer, 0.0, 0.0, pitch.get("L", 0.0), pitch.get("R", 0.0))
@@ -139,6 +144,8 @@ class Applier:
         for eye, rot, mode in self.saved_eyes:
             eye.rotation_mode = mode
             eye.rotation_euler = rot
+        if self.gaze is not None:
+            self.skin.mimetic.eyes.pupil_mm = self.saved_pupil
         loc, rot, mode, _ = self.saved_skin
         self.skin.rotation_mode = mode
         self.skin.location = loc

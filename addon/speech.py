@@ -9,8 +9,8 @@ articulator parameter at full value plus one for the blink, weights from the cur
 Eyes (addon.eyes), only for a head with a gaze target: each eye's rotation keyed toward the target frame by frame
 (the target read per frame when it is animated, the head motion compensated, saccades seeded by the bake's seed), and
 the lids following the gaze as shape keys (addon.eyes.LID_KEY_PREFIX) weighted by the eyes' pitch and faded out by
-the blink. The teeth and tongue brightness follows the keyed jaw through its material driver; the pupil is the
-head's own channel (skin.mimetic.eyes.pupil_mm), left as the artist keyed it.
+the blink; the pupil (skin.mimetic.eyes.pupil_mm) keyed with seeded unrest about its current value
+(core.speech.pupil). The teeth and tongue brightness follows the keyed jaw through its material driver.
 
 Render meshes bound to the skin (addon.cage) get the same keys, deformed from the skin's, with curves of their own.
 
@@ -259,11 +259,12 @@ def plan_bake(skin, source, mode="exact", keys=16, start_frame=1, seed=0, blink=
 
 class GazePlan:
     """The eyes' part of a bake: eulers side -> (frames, 3) XYZ rad; lid_keys (k, n, 3) metres and lid_weights
-    (frames, k), or None without lids; notes (clamped, behind...); report (figures)."""
+    (frames, k), or None without lids; notes (clamped, behind...); report (figures); pupil (frames,) mm."""
 
-    def __init__(self, eulers, lid_keys, lid_weights, notes, report):
+    def __init__(self, eulers, lid_keys, lid_weights, notes, report, pupil=None):
         self.eulers, self.lid_keys, self.lid_weights = eulers, lid_keys, lid_weights
         self.notes, self.report = notes, report
+        self.pupil = pupil        # (frames,) mm (core.speech.pupil) or None
 
 
 def plan_gaze(skin, head, curves, start_frame, seed, eyelids=None, scene=None):
@@ -305,7 +306,11 @@ def plan_gaze(skin, head, curves, start_frame, seed, eyelids=None, scene=None):
             if len(gazes) == 2:
                 report["pitch_l_r_max_deg"] = float(np.degrees(np.abs(gazes["L"].pitch - gazes["R"].pitch).max()))
     eulers = {s: g.euler() for s, g in gazes.items()}
-    return GazePlan(eulers, lid_keys, lid_weights, notes, report)
+    from ..core.speech.pupil import pupil_unrest
+
+    pupil = pupil_unrest(curves.times, seed, float(settings.pupil_mm))
+    report["pupil_mm"] = [float(pupil.min()), float(pupil.max())]
+    return GazePlan(eulers, lid_keys, lid_weights, notes, report, pupil)
 
 
 def apply_bake(skin, plan, scene=None, progress=None):
@@ -447,13 +452,18 @@ def _write(skin, scene, plan, frames, made):
                 _curve(fc, "rotation_euler", c, frames, euler[:, c])
             _push_to_track(eye, a, s, frames[0], made)
             actions.append(a.name)
-    if np.any(curves.head_rotation != 0):
+    moves = bool(np.any(curves.head_rotation != 0))
+    pupil = gaze.pupil if gaze is not None else None
+    if moves or pupil is not None:
         a, fc, s = _new_action(TEMP_PREFIX + "Speech Head", 'OBJECT', skin)
         made.append(("action", a.name))
-        loc, rot = _head_channels(skin, head, curves.head_rotation)
-        for c in range(3):
-            _curve(fc, "location", c, frames, loc[:, c])
-            _curve(fc, "rotation_euler", c, frames, rot[:, c])
+        if moves:
+            loc, rot = _head_channels(skin, head, curves.head_rotation)
+            for c in range(3):
+                _curve(fc, "location", c, frames, loc[:, c])
+                _curve(fc, "rotation_euler", c, frames, rot[:, c])
+        if pupil is not None:
+            _curve(fc, "mimetic.eyes.pupil_mm", 0, frames, pupil)
         _push_to_track(skin, a, s, frames[0], made)
         actions.append(a.name)
 

@@ -26,8 +26,8 @@ changes in man and monkey", J Neurophysiol 60(4):1227-1252: upper-lid and eye ro
 +-30°); the lower lid moves far less, mostly in downgaze (gain `lower_gaze_gain`, 0.3 by default: a modelling
 choice, not a fitted figure). Each lid vertex turns by its weight times gain times the eye's pitch, about the same
 axis as the blink; toward the other lid the turn saturates smoothly (cap · tanh(turn / cap)) at `gaze_cap` of the
-lid's own closure travel, so the fissure never shuts by gaze alone. With a blink on top the two blend: closure c turns a vertex by
-c · blink angle + (1 - c) · gaze angle, so a full blink closes the lids wherever the eyes look.
+lid's own closure travel, so the fissure never shuts by gaze alone. With a blink on top the two blend: closure c
+turns a vertex by c · blink angle + (1 - c) · gaze angle, so a full blink closes the lids wherever the eyes look.
 
 Frames: head frame, metres. Eyes take only the skull's uniform scale and their placed centre (paper §4.3 footnote),
 so the eye looks along the head frame's -Y and turns about its +X, like core.anatomy.eyes.place_eye. Lengths in

@@ -256,6 +256,9 @@ def test_the_bake_keys_the_eyes_and_the_lids_following_them(skin):
         exact = lids.displace(plan.perf.positions[i], 0.0, 0.0, *pitch)
         worst_lid = max(worst_lid, float(np.abs(_evaluated_skin(skin) - exact).max()))
     assert worst_sight < 0.5                       # the eyes compensate the head motion and follow the moving target
+    scene.frame_set(1 + 7)
+    assert skin.mimetic.eyes.pupil_mm == pytest.approx(plan.gaze.pupil[7], abs=1e-5)
+    assert abs(plan.gaze.pupil[7] - 3.5) < 0.2
     assert worst_lid < 2e-4                        # the lid keys play back the lids turned exactly, within 0.2 mm
     scene.frame_set(1)
     first = _evaluated_skin(skin)
@@ -294,7 +297,7 @@ def test_the_live_preview_drives_the_eyes_and_puts_them_back(skin):
     skin.mimetic.eyes.saccades = False
     for r in ("EYE_L", "EYE_R"):
         objs[r].rotation_euler = (0.0, 0.0, 0.0)
-    before = positions = None
+    positions = None
     co = np.empty(3 * len(skin.data.vertices), np.float32)
     skin.data.attributes["position"].data.foreach_get("vector", co)
     before = co.copy()
@@ -314,5 +317,61 @@ def test_the_live_preview_drives_the_eyes_and_puts_them_back(skin):
     assert positions is not None
     for r in ("EYE_L", "EYE_R"):
         assert tuple(objs[r].rotation_euler) == (0.0, 0.0, 0.0)
+    assert skin.mimetic.eyes.pupil_mm == pytest.approx(3.5)
     skin.data.attributes["position"].data.foreach_get("vector", co)
     assert np.array_equal(co, before)
+
+
+def test_the_pupil_shows_its_size_in_a_render(addon, tmp_path):
+    """Cycles, the eye seen from the front (orthographic), its texture as emission: the dark disc's diameter is the
+    pupil's, within a pixel or two, whatever the size the texture was drawn with."""
+    skin = _small()
+    objs = head_objects(skin)
+    eye = objs["EYE_L"]
+    scene = bpy.context.scene
+    for o in list(scene.objects):
+        o.hide_render = o != eye
+    skin.mimetic.eyes.pupil_mm = 3.5
+    mat = eye.data.materials[0]
+    tree = mat.node_tree
+    bsdf = next(n for n in tree.nodes if n.type == 'BSDF_PRINCIPLED')
+    image = next(n for n in tree.nodes if n.type == 'TEX_IMAGE')
+    tree.links.new(image.outputs["Color"], bsdf.inputs["Emission Color"])
+    bsdf.inputs["Emission Strength"].default_value = 1.0
+    bsdf.inputs["Base Color"].default_value = (0.0, 0.0, 0.0, 1.0)
+    if bsdf.inputs["Base Color"].is_linked:
+        tree.links.remove(bsdf.inputs["Base Color"].links[0])
+    cam = bpy.data.objects.new("cam", bpy.data.cameras.new("cam"))
+    scene.collection.objects.link(cam)
+    bpy.context.view_layer.update()
+    centre = np.array(eye.matrix_world.translation)
+    cam.location = centre + np.array([0.0, -0.2, 0.0])
+    cam.rotation_euler = (np.pi / 2, 0.0, 0.0)
+    cam.data.type = 'ORTHO'
+    width_mm = 16.0
+    cam.data.ortho_scale = width_mm / 1e3
+    scene.camera = cam
+    scene.render.engine = 'CYCLES'
+    scene.cycles.samples = 4
+    scene.render.resolution_x = scene.render.resolution_y = 160
+    scene.render.image_settings.file_format = 'OPEN_EXR'
+    scene.render.film_transparent = True
+    scene.view_settings.view_transform = 'Standard'
+
+    def pupil_diameter_mm(mm):
+        skin.mimetic.eyes.pupil_mm = mm
+        path = str(tmp_path / f"eye_{mm}.exr")
+        scene.render.filepath = path
+        bpy.ops.render.render(write_still=True)
+        img = bpy.data.images.load(path)
+        px = np.array(img.pixels[:]).reshape(160, 160, 4)
+        bpy.data.images.remove(img)
+        dark = (px[..., :3].mean(axis=2) < 0.03) & (px[..., 3] > 0.99)
+        # The disc's area as an equivalent diameter, in mm of the image (16 mm across 160 px).
+        return 2.0 * np.sqrt(dark.sum() / np.pi) * width_mm / 160
+
+    sizes = {mm: pupil_diameter_mm(mm) for mm in (2.5, 3.5, 6.0)}
+    scale = eye.matrix_world.to_scale()[0]
+    print("pupil seen (mm):", sizes, "eye scale", scale)
+    for mm, seen in sizes.items():
+        assert seen == pytest.approx(mm * scale, abs=0.35), sizes

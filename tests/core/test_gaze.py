@@ -298,3 +298,18 @@ def test_pupil_map_on_the_iris_texture():
     assert sample(1.2, 2.0) > 0.08
     with pytest.raises(MimeticError, match="between"):
         pupil_uv_radius([0.1], 9.0)
+
+
+# --- pupil unrest ------------------------------------------------------------------------------------------------
+
+def test_pupil_unrest_is_seeded_bounded_and_grid_free():
+    from mimetic.core.speech.pupil import AMPLITUDE_MM, pupil_unrest
+
+    t = np.linspace(0.0, 60.0, 6001)
+    a = pupil_unrest(t, 4, 3.5)
+    assert np.array_equal(a, pupil_unrest(t, 4, 3.5)) and not np.array_equal(a, pupil_unrest(t, 5, 3.5))
+    assert np.array_equal(pupil_unrest(t[::3], 4, 3.5), a[::3])
+    assert np.abs(a - 3.5).max() <= AMPLITUDE_MM + 1e-12 and np.abs(a - 3.5).max() > 0.3 * AMPLITUDE_MM
+    assert pupil_unrest(t, 4, 7.99).max() <= 8.0
+    with pytest.raises(MimeticError, match="seed"):
+        pupil_unrest(t, -2, 3.5)
