@@ -7,7 +7,7 @@ sub-frames blend neighbouring frames); `compressed` — K keys from an SVD and t
 articulator parameter at full value plus one for the blink, weights from the curves.
 
 Eyes (addon.eyes), only for a head with a gaze target: each eye's rotation keyed toward the target frame by frame
-(the target read per frame when it is animated, the head motion compensated, saccades seeded by the bake's seed), and
+(the target read per frame when it is animated, the head motion compensated, saccades from the eyes' own seed), and
 the lids following the gaze as shape keys (addon.eyes.LID_KEY_PREFIX) weighted by the eyes' pitch and faded out by
 the blink; the pupil (skin.mimetic.eyes.pupil_mm) keyed with seeded unrest about its current value
 (core.speech.pupil). The teeth and tongue brightness follows the keyed jaw through its material driver.
@@ -248,7 +248,7 @@ def plan_bake(skin, source, mode="exact", keys=16, start_frame=1, seed=0, blink=
     if blink and baked.eyelids is None:
         report["warnings"].append(f"head '{skin.name}' has no eyelids Mimetic can close: no blinks")
     t = time.perf_counter()
-    gaze = plan_gaze(skin, head, baked.curves, int(start_frame), int(seed), baked.eyelids, scene)
+    gaze = plan_gaze(skin, head, baked.curves, int(start_frame), baked.eyelids, scene)
     if gaze is not None:
         stages["gaze_s"] = time.perf_counter() - t
         report["gaze"] = gaze.report
@@ -267,7 +267,7 @@ class GazePlan:
         self.pupil = pupil        # (frames,) mm (core.speech.pupil) or None
 
 
-def plan_gaze(skin, head, curves, start_frame, seed, eyelids=None, scene=None):
+def plan_gaze(skin, head, curves, start_frame, eyelids=None, scene=None):
     """The GazePlan of a bake for the head with skin `skin`, or None when it has no gaze target (nothing computed).
     The target is read at every frame when it is animated; the eyes compensate the bake's head motion."""
     from ..core.anatomy.eyelids import build_eyelids
@@ -277,7 +277,7 @@ def plan_gaze(skin, head, curves, start_frame, seed, eyelids=None, scene=None):
         return None
     scene = scene or bpy.context.scene
     settings = skin.mimetic.eyes
-    rig = eyes.GazeRig(skin, seed=seed)
+    rig = eyes.GazeRig(skin)          # the saccades' own seed (Eyes panel), so preview and bake look alike
     frames = start_frame + np.arange(curves.frames, dtype=np.float64)
     world = eyes.parent_world(skin)[None] @ _head_matrices(skin, head, curves.head_rotation)
     targets = rig.to_head(eyes.target_path(rig.target, frames, scene), world)
@@ -308,7 +308,7 @@ def plan_gaze(skin, head, curves, start_frame, seed, eyelids=None, scene=None):
     eulers = {s: g.euler() for s, g in gazes.items()}
     from ..core.speech.pupil import pupil_unrest
 
-    pupil = pupil_unrest(curves.times, seed, float(settings.pupil_mm))
+    pupil = pupil_unrest(curves.times, rig.seed, float(settings.pupil_mm))
     report["pupil_mm"] = [float(pupil.min()), float(pupil.max())]
     return GazePlan(eulers, lid_keys, lid_weights, notes, report, pupil)
 

@@ -91,6 +91,10 @@ def test_bad_targets_and_heads_without_eyes_are_refused(addon):
     with pytest.raises(RuntimeError, match="is part of head"):       # the operator's error report, headless
         bpy.ops.mimetic.aim_eyes()
     assert [tuple(head_objects(skin)[r].rotation_euler) for r in ("EYE_L", "EYE_R")] == before
+    # The head itself (Python bypasses the Empty-only poll of the panel's picker).
+    skin.mimetic.eyes.gaze_target = skin
+    assert skin.mimetic.eyes.note == (f"gaze target '{skin.name}' is part of head '{skin.name}': choose an Empty "
+                                      f"outside the head")
     blind = _small("blind", eyes_too=False)
     blind.mimetic.eyes.gaze_target = _empty((0, -1, 0), "t2")
     assert "has no eyes" in blind.mimetic.eyes.note
@@ -291,6 +295,12 @@ def test_the_live_preview_drives_the_eyes_and_puts_them_back(skin):
     from mimetic.addon import live
 
     objs = head_objects(skin)
+    # Lazy: without a gaze target the preview builds no gaze rig (and no eyelids without blinks).
+    idle = live.PreviewSession(skin).start()
+    try:
+        assert idle.applier.gaze is None and idle.worker.eyelids is None
+    finally:
+        idle.stop()
     centre = np.mean([np.array(objs[r].matrix_world.translation) for r in ("EYE_L", "EYE_R")], axis=0)
     target = _empty(centre + np.array([-0.2, -0.8, -0.3]))
     skin.mimetic.eyes.gaze_target = target
@@ -375,3 +385,43 @@ def test_the_pupil_shows_its_size_in_a_render(addon, tmp_path):
     print("pupil seen (mm):", sizes, "eye scale", scale)
     for mm, seen in sizes.items():
         assert seen == pytest.approx(mm * scale, abs=0.35), sizes
+
+
+def test_the_eyes_panel_draws_its_properties_and_operators(addon):
+    from types import SimpleNamespace
+
+    from tests.blender.test_muscles_ui import Layout
+
+    class Recorder(Layout):
+        def prop(self, data, name, text="", slider=False, icon='NONE', toggle=False):
+            super().prop(data, name, text, slider, icon)
+
+        def column(self, align=False):
+            return Recorder(self.calls)
+
+        row = column
+
+    skin = _small()
+    skin.mimetic.eyes.note = "a note"
+    calls = Recorder()
+    ctx = SimpleNamespace(active_object=skin)
+    assert bpy.types.MIMETIC_PT_eyes.poll(ctx)
+    bpy.types.MIMETIC_PT_eyes.draw(SimpleNamespace(layout=calls), ctx)
+    assert {"gaze_target", "saccades", "lids_follow", "saccade_seed", "pupil_mm"} <= {c[1] for c in calls.calls
+                                                                                      if c[0] == "prop"}
+    assert {("operator", "mimetic.aim_eyes"), ("operator", "mimetic.add_gaze_target"),
+            ("label", "a note")} <= set(calls.calls)
+
+
+def test_a_bake_for_a_head_without_eyes_says_so(addon):
+    from mimetic.addon import speech as asp
+    from mimetic.addon.scene import read_head
+    from mimetic.core.speech import performance
+
+    blind = _small("blind", eyes_too=False)
+    blind.mimetic.eyes.gaze_target = _empty((0, -1, 0))
+    curves = performance.speech_curves(_track(), performance.SpeechOptions(blink=False, head_motion=False))
+    with pytest.raises(MimeticError, match="has no eyes"):
+        asp.plan_gaze(blind, read_head(blind), curves, 1)
+    blind.mimetic.eyes.gaze_target = None
+    assert asp.plan_gaze(blind, read_head(blind), curves, 1) is None
