@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from ..anatomy.generic_head import shared_generic_head
 from ..anatomy.head import Head
@@ -237,14 +238,8 @@ def write_scan(path: str | os.PathLike[str], mesh: TriMesh, scan_report: Mapping
         raise MimeticError(f"{path}: cannot write the mesh ({e})") from None
 
 
-def read_landmarks(path: str | os.PathLike[str],
-                   scan_report: Mapping[str, Any]) -> tuple[dict[str, np.ndarray], dict[str, float], dict[str, Any]]:
-    """Landmarks picked on a scan, from a JSON file, mapped into the head frame of `scan_report` (load_scan's).
-
-    The file: {"units": "mm" (optional, default: the scan's units), "landmarks": {name: [x, y, z], ...},
-    "weights": {name: w} (optional), ...} with positions in the scan file's own coordinates (its axes, units).
-    Returns (name -> (3,) float64 metres, head frame; weights dict; the parsed document).
-    """
+def _landmark_document(path):
+    """The parsed landmark JSON of `path` (a dict), or MimeticError naming the file."""
     path = Path(path)
     if not path.is_file():
         raise MimeticError(f"{path}: no such landmark file")
@@ -255,24 +250,97 @@ def read_landmarks(path: str | os.PathLike[str],
         raise MimeticError(f"{path}: not a JSON landmark file{where}: {exc}") from exc
     if not isinstance(doc, dict) or not isinstance(doc.get("landmarks"), dict) or not doc["landmarks"]:
         raise MimeticError(f"{path}: expected an object with a non-empty \"landmarks\" object (name -> [x, y, z])")
-    units = doc.get("units", scan_report["units"])
-    if units not in UNIT_FACTORS:
-        raise MimeticError(f"{path}: unknown units '{units}' (use {', '.join(UNIT_FACTORS)})")
-    # file_to_head = factor * R: rescale for the landmark file's own units.
-    linear = np.asarray(scan_report["file_to_head"])[:3, :3] * (UNIT_FACTORS[units] / scan_report["unit_factor"])
+    units = doc.get("units")
+    if units is not None and units not in UNIT_FACTORS:
+        raise MimeticError(f"{path}: unknown units {units!r} (use {', '.join(UNIT_FACTORS)})")
+    return doc
+
+
+def read_landmark_points(path: str | os.PathLike[str]) -> tuple[dict[str, np.ndarray], str | None, dict[str, Any]]:
+    """Landmarks as a JSON file holds them: (name -> (3,) float64 in the file's own coordinates and units, the
+    file's "units" or None when it does not say, the parsed document).
+
+    The file (the fixture format, tests/fixtures/landmarks): {"units": "mm" (optional), "landmarks": {name: [x, y,
+    z], ...}, "weights": {name: w} (optional), ...}. Raises MimeticError naming the file and the landmark for a
+    missing or malformed file, unknown units, or a position that is not three finite numbers (booleans and strings
+    are refused, not converted).
+    """
+    doc = _landmark_document(path)
     out = {}
     for name, p in doc["landmarks"].items():
-        try:
-            q = np.asarray(p, dtype=float) if isinstance(p, (list, tuple)) else np.zeros(0)
-        except (TypeError, ValueError):
-            q = np.zeros(0)
-        if q.shape != (3,) or not np.isfinite(q).all():
+        ok = (isinstance(p, (list, tuple)) and len(p) == 3
+              and all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in p))
+        q = np.asarray(p, dtype=float) if ok else np.zeros(0)
+        if not ok or not np.isfinite(q).all():
             raise MimeticError(f"{path}: landmark '{name}' must be three finite numbers [x, y, z], got {p!r}")
-        out[name] = linear @ q
+        out[name] = q
+    return out, doc.get("units"), doc
+
+
+def read_landmarks(path: str | os.PathLike[str],
+                   scan_report: Mapping[str, Any]) -> tuple[dict[str, np.ndarray], dict[str, float], dict[str, Any]]:
+    """Landmarks picked on a scan, from a JSON file, mapped into the head frame of `scan_report` (load_scan's).
+
+    The file: see read_landmark_points; "units" defaults to the scan's, positions are in the scan file's own
+    coordinates (its axes, units). Returns (name -> (3,) float64 metres, head frame; weights dict; the parsed
+    document).
+    """
+    file_points, units, doc = read_landmark_points(path)
+    # file_to_head = factor * R: rescale for the landmark file's own units.
+    linear = _file_linear(scan_report, units)
+    out = {name: linear @ q for name, q in file_points.items()}
     weights = doc.get("weights") or {}
     if not isinstance(weights, dict) or not all(isinstance(w, (int, float)) and w >= 0 for w in weights.values()):
         raise MimeticError(f"{path}: \"weights\" must be an object of non-negative numbers (name -> weight)")
     return out, {k: float(v) for k, v in weights.items()}, doc
+
+
+def _file_linear(scan_report, units):
+    """(3, 3): landmark-file coordinates in `units` (None: the scan's) to the head frame, metres."""
+    units = scan_report["units"] if units is None else units
+    return np.asarray(scan_report["file_to_head"], float)[:3, :3] * (UNIT_FACTORS[units] / scan_report["unit_factor"])
+
+
+def landmarks_in_file(points: Mapping[str, npt.ArrayLike], scan_report: Mapping[str, Any],
+                      units: str | None = None) -> dict[str, list[float]]:
+    """Head-frame landmarks (name -> (3,) metres) in the scan file's own coordinates: name -> [x, y, z] in `units`
+    (default: the scan's), read_landmarks undone."""
+    if units is not None and units not in UNIT_FACTORS:
+        raise MimeticError(f"unknown units {units!r} (use {', '.join(UNIT_FACTORS)})")
+    inv = np.linalg.inv(_file_linear(scan_report, units))
+    return {k: [float(c) for c in inv @ np.asarray(p, float)] for k, p in points.items()}
+
+
+def write_landmark_points(path: str | os.PathLike[str], points: Mapping[str, npt.ArrayLike],
+                          units: str | None = None, extra: Mapping[str, Any] | None = None) -> None:
+    """Write landmarks in the fixture format: {**extra, "units": units (when given), "landmarks": {name: [x, y,
+    z]}}, positions exactly as given (the file's own coordinates and units; floats written in full, so
+    read_landmark_points gives back the same numbers). Raises MimeticError naming the file."""
+    path = Path(path)
+    if units is not None and units not in UNIT_FACTORS:
+        raise MimeticError(f"{path}: unknown units {units!r} (use {', '.join(UNIT_FACTORS)})")
+    doc: dict[str, Any] = dict(extra or {})
+    if units is not None:
+        doc["units"] = units
+    marks = {}
+    for k, p in points.items():
+        q = np.asarray(p, float)
+        if q.shape != (3,) or not np.isfinite(q).all():
+            raise MimeticError(f"{path}: landmark '{k}' is not three finite numbers: {p!r}")
+        marks[str(k)] = [float(c) for c in q]
+    doc["landmarks"] = marks
+    try:
+        path.write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
+    except OSError as e:
+        raise MimeticError(f"{path}: cannot write the landmark file ({e.strerror or e})") from None
+
+
+def write_landmarks(path: str | os.PathLike[str], points: Mapping[str, npt.ArrayLike], scan_report: Mapping[str, Any],
+                    units: str | None = None, extra: Mapping[str, Any] | None = None) -> None:
+    """Write head-frame landmarks (name -> (3,) metres) to `path` in the scan file's own coordinates and `units`
+    (default: the scan's; see landmarks_in_file, write_landmark_points)."""
+    units = scan_report["units"] if units is None else units
+    write_landmark_points(path, landmarks_in_file(points, scan_report, units), units, extra)
 
 
 def head_from_scan(path: str | os.PathLike[str], landmarks_json: str | os.PathLike[str], units: str = "auto",
