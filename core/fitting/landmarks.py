@@ -150,10 +150,11 @@ def landmark_frame(points: Mapping[str, npt.ArrayLike]) -> LandmarkFrame | None:
     if forward is None:
         return None
     left = np.cross(up, forward)
-    centre = {s: _mean(points, (f"eye_inner_{s}", f"eye_outer_{s}")) for s in "LR"}
-    ok = all(c is not None for c in centre.values()) and all(f"eye_{w}_{s}" in points for w in ("inner", "outer")
-                                                              for s in "LR")
-    dist = float(np.linalg.norm(centre["L"] - centre["R"])) if ok else None
+    dist = None
+    if all(k in points for k in _EYES):
+        cl, cr = _mean(points, _EYES[:2]), _mean(points, _EYES[2:])
+        assert cl is not None and cr is not None
+        dist = float(np.linalg.norm(cl - cr))
     return LandmarkFrame(up, forward, left, dist)
 
 
