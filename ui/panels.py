@@ -244,4 +244,65 @@ class MIMETIC_PT_scan(_Sidebar, bpy.types.Panel):
                                    f"{step['longest_over_mean_edge']:.1f}× mean")
 
 
-CLASSES = (MIMETIC_PT_head, MIMETIC_PT_scan, MIMETIC_PT_muscles, MIMETIC_PT_muscle_editor, MIMETIC_PT_speech)
+class MIMETIC_PT_landmarks(_Sidebar, bpy.types.Panel):
+    """Landmarks of the active mesh (a scan or a head's skin): which are set, the one asked for next, pick, redo,
+    clear, mirror, import and export; then Fit Skull, and on a head the skull's residual per landmark as it stands
+    now (moved by hand or fitted), Refit and Apply Skull Transform."""
+
+    bl_idname = "MIMETIC_PT_landmarks"
+    bl_label = "Landmarks and Skull"
+    bl_options = {'DEFAULT_CLOSED'}
+
+    @classmethod
+    def poll(cls, context):
+        obj = context.active_object
+        return obj is not None and obj.type == 'MESH'
+
+    def draw(self, context):
+        from ..addon.landmarks import PICK_PROPERTY
+        from ..addon.skull_fit import live_residuals
+        from ..core.fitting.landmarks import PICK_ORDER
+
+        layout = self.layout
+        obj = context.active_object
+        skin = head_root(obj)
+        target = skin if skin is not None else obj
+        stored = target.mimetic.landmarks
+        current = target.get(PICK_PROPERTY, "")
+        try:
+            measured = live_residuals(skin) if skin is not None else None
+        except MimeticError as e:  # a broken head must not break the sidebar
+            layout.label(text=str(e), icon='ERROR')
+            measured = None
+        per = measured["per_landmark_mm"] if measured else {}
+        layout.label(text=f"{target.name}: {sum(k in stored for k in PICK_ORDER)} of {len(PICK_ORDER)} set",
+                     icon='EMPTY_SINGLE_ARROW')
+        layout.operator("mimetic.pick_landmarks", icon='RESTRICT_SELECT_OFF')
+        col = layout.column(align=True)
+        for name in PICK_ORDER:
+            row = col.row(align=True)
+            is_set = name in stored
+            icon = 'RADIOBUT_ON' if name == current else ('CHECKMARK' if is_set else 'RADIOBUT_OFF')
+            text = name + (f"  {per[name]:.1f} mm" if name in per else "")
+            row.operator("mimetic.select_landmark", text=text, icon=icon, emboss=name == current).name = name
+            if is_set:
+                row.operator("mimetic.clear_landmark", text="", icon='X').name = name
+        row = layout.row(align=True)
+        row.operator("mimetic.mirror_landmarks", text="Mirror L → R").side = 'L'
+        row.operator("mimetic.mirror_landmarks", text="Mirror R → L").side = 'R'
+        row = layout.row(align=True)
+        row.operator("mimetic.import_landmarks", icon='IMPORT')
+        row.operator("mimetic.export_landmarks", icon='EXPORT')
+        layout.separator()
+        if skin is None:
+            layout.operator("mimetic.fit_skull", icon='BONE_DATA')
+            return
+        if measured:
+            layout.label(text=f"Skull residual: {measured['rms_mm']:.2f} mm RMS, {measured['max_mm']:.2f} mm max")
+        row = layout.row(align=True)
+        row.operator("mimetic.refit_skull", icon='FILE_REFRESH')
+        row.operator("mimetic.apply_skull_transform", icon='OBJECT_ORIGIN')
+
+
+CLASSES = (MIMETIC_PT_head, MIMETIC_PT_scan, MIMETIC_PT_landmarks, MIMETIC_PT_muscles, MIMETIC_PT_muscle_editor,
+           MIMETIC_PT_speech)

@@ -204,6 +204,27 @@ def build_parser():
                      help="what happens to the scanned eyeballs (flatten)")
     hfs.add_argument("--no-cage", action="store_true", help="simulate the scan itself, not a decimated cage")
     hfs.set_defaults(func=run_scan_step, step="head-from-scan")
+    fit = sub.add_parser("fit", help="fit the skull to a scan by its landmarks; write a .blend and a JSON report",
+                         description="Fit the generic skull, jaw, eyes, teeth and tongue to a scan by its landmarks "
+                                     "(paper §4.3) and write OUT.blend. SCAN is a mesh file (" +
+                                     ", ".join(SCAN_SUFFIXES) + ") or a .blend with one scan mesh object (its "
+                                     "stored landmarks are used unless --landmarks is given; the head is added to "
+                                     "that file's scene). --landmarks FILE.json: the fixture format, positions in "
+                                     "the scan's own coordinates (a .blend: the object's local ones); auto: found "
+                                     "on the scan. The report lists every landmark used in the scan's own "
+                                     "coordinates and units beside its residual (mm), RMS and max.")
+    fit.add_argument("input", metavar="SCAN", help="the scan: a .blend or " + ", ".join(SCAN_SUFFIXES))
+    fit.add_argument("--landmarks", metavar="auto|FILE.json",
+                     help="the landmarks (required for a mesh file; a .blend defaults to the object's own)")
+    fit.add_argument("--out", required=True, metavar="OUT.blend", help="the fitted head's .blend")
+    fit.add_argument("--json", metavar="REPORT", help="write the landmarks and residuals as JSON")
+    fit.add_argument("--units", choices=("auto", "mm", "cm", "m"), default="auto",
+                     help="the scan's unit (auto: from the head's size)")
+    fit.add_argument("--up", choices=AXES, default="auto",
+                     help="a mesh file's up axis (auto: from the mesh and the landmarks)")
+    fit.add_argument("--forward", choices=AXES, default="auto",
+                     help="the direction a mesh file's face looks (auto: from the mesh and the landmarks)")
+    fit.set_defaults(func=run_fit)
     bench = sub.add_parser("bench", help="run a benchmark from a checkout's tests/benchmarks (prints tables)",
                            description="Run tests/benchmarks/NAME.py of a Mimetic checkout: it prints tables, and "
                                        "with --json/--png writes its figures and a plot. The benchmarks live in the "
@@ -455,6 +476,32 @@ def run_scan_step(args):
     if report_path:
         with open(report_path, "w", encoding="utf-8") as fh:
             json.dump(report, fh, indent=1, default=scan.jsonable)
+    return 0
+
+
+def run_fit(args):
+    """fit: check the paths and options, then fit (addon.cli.fit)."""
+    if not os.path.isfile(args.input):
+        raise UsageError(f"{os.path.abspath(args.input)}: no such scan file")
+    suffix = os.path.splitext(args.input)[1].lower()
+    if suffix != ".blend" and suffix not in SCAN_SUFFIXES:
+        raise UsageError(f"{args.input}: the scan must be a .blend or one of {', '.join(SCAN_SUFFIXES)}")
+    if args.landmarks is None and suffix != ".blend":
+        raise UsageError("fit needs --landmarks FILE.json or --landmarks auto for a mesh file")
+    if args.landmarks not in (None, "auto") and not os.path.isfile(args.landmarks):
+        raise UsageError(f"--landmarks {os.path.abspath(args.landmarks)}: no such file")
+    if (args.up == "auto") != (args.forward == "auto"):
+        raise UsageError("give both --up and --forward, or neither")
+    out = writable_file(args.out, "--out", ".blend")
+    report_path = writable_file(args.json, "--json", ".json") if args.json else None
+    from . import fit
+
+    report = fit.run(args, out)
+    if report_path:
+        from ..skull_fit import jsonable
+
+        with open(report_path, "w", encoding="utf-8") as fh:
+            json.dump(report, fh, indent=1, default=jsonable)
     return 0
 
 

@@ -183,16 +183,18 @@ def check_names(names: list[str] | tuple[str, ...], source: str) -> None:
 
 def check_landmarks(points: Mapping[str, npt.ArrayLike], source: str, mesh: TriMesh | None = None,
                     file_to_head: npt.ArrayLike | None = None, max_off_surface_mm: float = MAX_OFF_SURFACE_MM,
-                    bvh: TriangleBvh | None = None) -> dict[str, Any]:
+                    bvh: TriangleBvh | None = None, check_axes: bool = True) -> dict[str, Any]:
     """Check a landmark set before a fit; raise MimeticError naming `source` (a file or object) and the landmarks
     at fault, or return what was measured.
 
     points: name -> (3,) float64, metres, head frame (+Z up, -Y forward, +X the subject's left), as the scan's
     reading put them (core.io.scan.read_landmarks). mesh: the skin they were picked on (head frame, metres), for
     the off-surface check. file_to_head: (4, 4), the scan's (core.io.scan.load_scan's report), to name the file's
-    own axes in messages. The checks, in order: known names; finite (3,) positions; at least MIN_LANDMARKS; no two
-    within DUPLICATE_MM; not collinear, not coplanar (the affine would be undetermined, core.fitting.affine); left
-    and right on their sides (a mirrored set: every L/R pair measured along the face's own left, landmark_frame);
+    own axes in messages. check_axes: False for points in a frame of unknown orientation (an object's own
+    coordinates, scaled to metres): the axes check is skipped, the rest holds in any frame.
+    The checks, in order: known names; finite (3,) positions; at least MIN_LANDMARKS; no two within DUPLICATE_MM;
+    not collinear, not coplanar (the affine would be undetermined, core.fitting.affine); left and right on their
+    sides (a mirrored set: every L/R pair measured along the face's own left, landmark_frame);
     the eyes EYE_DISTANCE_MM apart (units); the face's up and forward within MAX_AXIS_ANGLE_DEG of the head
     frame's +Z and -Y (axes); every point within max_off_surface_mm of the mesh.
     Returns a dict: names (sorted), eye_distance_mm, up and forward (head frame, unit), up_angle_deg,
@@ -262,7 +264,9 @@ def check_landmarks(points: Mapping[str, npt.ArrayLike], source: str, mesh: TriM
         up_angle, fwd_angle = _angle_deg(frame.up, np.array([0.0, 0.0, 1.0])), _angle_deg(frame.forward,
                                                                                         np.array([0.0, -1.0, 0.0]))
         report.update(up_angle_deg=up_angle, forward_angle_deg=fwd_angle)
-        if max(up_angle, fwd_angle) > MAX_AXIS_ANGLE_DEG:
+        if not check_axes:
+            report["skipped"]["axes"] = "not asked for (the points' frame is not the head frame)"
+        elif max(up_angle, fwd_angle) > MAX_AXIS_ANGLE_DEG:
             said = ""
             if file_to_head is not None:
                 L = np.asarray(file_to_head, float)[:3, :3]

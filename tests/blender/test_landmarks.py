@@ -1,0 +1,318 @@
+"""Landmarks and skull fitting in Blender (issue 12): the pick logic on a known mesh against a brute-force ray cast,
+the mirror against the exact reflection, JSON import and export round trips, Fit Skull, Refit and Apply Skull
+Transform undoable and leaving the scene unchanged on bad input, and `mimetic fit` on the Lee Perry-Smith scan."""
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from tests.blender.conftest import icosphere
+from tests.blender.test_demo import mimetic, one_error_line
+from tests.blender.test_pose_cli import read_blend
+from tests.conftest import ROOT
+
+LANDMARKS = ROOT / "tests" / "fixtures" / "landmarks"
+
+
+def mesh_object(bpy, name, vertices, faces):
+    from mimetic.addon.scene import _new_mesh
+
+    obj = bpy.data.objects.new(name, _new_mesh(name, vertices, faces))
+    bpy.context.scene.collection.objects.link(obj)
+    bpy.context.view_layer.objects.active = obj
+    obj.select_set(True)
+    return obj
+
+
+@pytest.fixture
+def ball(addon):
+    """A geodesic sphere (radius 0.1, symmetric about its local x = 0), moved, rotated and scaled unevenly."""
+    v, f = icosphere(3, 0.1)
+    obj = mesh_object(addon, "ball", v, f)
+    obj.location = (0.3, -0.2, 0.1)
+    obj.rotation_euler = (0.3, 0.2, 0.5)
+    obj.scale = (1.2, 0.9, 1.1)
+    addon.context.view_layer.update()
+    return obj
+
+
+def world_triangles(obj):
+    me = obj.data
+    co = np.array([v.co[:] for v in me.vertices], float)
+    W = np.array(obj.matrix_world, float)
+    tri = np.array([p.vertices[:] for p in me.polygons])
+    return (co @ W[:3, :3].T + W[:3, 3])[tri]
+
+
+def brute_ray(tris, o, d):
+    """Nearest hit of the ray o + t d (t >= 0) on triangles (m, 3, 3) by plane intersection and an inside test."""
+    a, b, c = tris[:, 0], tris[:, 1], tris[:, 2]
+    n = np.cross(b - a, c - a)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.einsum("ij,ij->i", a - o, n) / (n @ d)
+    p = o + t[:, None] * d
+    inside = np.ones(len(tris), bool)
+    for u, w in ((a, b), (b, c), (c, a)):
+        inside &= np.einsum("ij,ij->i", np.cross(w - u, p - u), n) >= 0
+    t = np.where(inside & (t >= 0), t, np.inf)
+    k = int(np.argmin(t))
+    return o + t[k] * d
+
+
+def world_landmark(obj, name):
+    from mimetic.addon.landmarks import landmark_points
+
+    W = np.array(obj.matrix_world, float)
+    p = landmark_points(obj)[name]
+    return W[:3, :3] @ p + W[:3, 3]
+
+
+def test_pick_hits_the_surface_and_walks_the_names(ball):
+    from mimetic.addon.landmarks import PICK_PROPERTY, LandmarkPicker
+    from mimetic.core.fitting.landmarks import PICK_ORDER
+
+    picker = LandmarkPicker(ball)
+    assert picker.current == PICK_ORDER[0] == ball[PICK_PROPERTY]
+    tris = world_triangles(ball)
+    rng = np.random.default_rng(5)
+    centre = np.array(ball.location)
+    for name in PICK_ORDER[:4]:
+        o = centre + rng.normal(size=3) * 0.5 + [0, -1.0, 0]
+        d = centre + rng.normal(size=3) * 0.03 - o                # aimed near the centre: always a hit
+        got_name, _ = picker.pick(o, d)
+        assert got_name == name
+        expected = brute_ray(tris, o, d)
+        assert np.linalg.norm(world_landmark(ball, name) - expected) < 1e-4      # 0.1 mm
+    assert picker.current == PICK_ORDER[4] == ball[PICK_PROPERTY]
+    # A miss stores nothing and asks for the same name again.
+    assert picker.pick(centre + [1.0, 0, 0], [1.0, 0, 0]) is None and picker.current == PICK_ORDER[4]
+    assert len(ball.mimetic.landmarks) == 4
+    # Redo one: it is asked for, set again, and the next unset name follows.
+    before = world_landmark(ball, PICK_ORDER[1])
+    picker.select(PICK_ORDER[1])
+    o = centre + [0.0, 0.0, 1.0]
+    assert picker.pick(o, [0.0, 0.0, -1.0])[0] == PICK_ORDER[1]
+    after = world_landmark(ball, PICK_ORDER[1])
+    assert np.linalg.norm(after - brute_ray(tris, o, np.array([0.0, 0.0, -1.0]))) < 1e-4
+    assert np.linalg.norm(after - before) > 0.01 and picker.current == PICK_ORDER[4]
+    assert len(ball.mimetic.landmarks) == 4
+
+
+def test_pick_operator_execute_path(addon, ball):
+    o = np.array(ball.location) + [0.0, -1.0, 0.0]
+    assert addon.ops.mimetic.pick_landmarks(origin=o, direction=(0.0, 1.0, 0.0)) == {'FINISHED'}
+    assert np.linalg.norm(world_landmark(ball, "eye_inner_L") - brute_ray(world_triangles(ball), o,
+                                                                          np.array([0.0, 1.0, 0.0]))) < 1e-4
+    assert addon.ops.mimetic.pick_landmarks(origin=o + [5, 0, 0], direction=(0.0, 1.0, 0.0)) == {'CANCELLED'}
+    assert addon.ops.mimetic.select_landmark(name="chin") == {'FINISHED'}
+    assert ball["mimetic_pick"] == "chin"
+    assert addon.ops.mimetic.clear_landmark(name="eye_inner_L") == {'FINISHED'}
+    assert len(ball.mimetic.landmarks) == 0
+
+
+def test_mirror_gives_the_reflected_point(addon, ball):
+    from mimetic.addon.landmarks import LandmarkPicker, landmark_points
+
+    picker = LandmarkPicker(ball)
+    W = np.array(ball.matrix_world, float)
+    Winv = np.linalg.inv(W)
+    # A midline point on the local x = 0 plane (local ray along -y in that plane), then two left points.
+    for name, local_o, local_d in (("nose_tip", [0.0, -1.0, 0.01], [0, 1, 0]),
+                                   ("eye_outer_L", [0.07, -1.0, 0.03], [0, 1, 0]),
+                                   ("tragus_L", [1.0, 0.01, 0.0], [-1, 0, 0])):
+        picker.select(name)
+        o = W[:3, :3] @ np.array(local_o) + W[:3, 3]
+        assert picker.pick(o, W[:3, :3] @ np.array(local_d, float))[0] == name
+    local = landmark_points(ball)
+    assert abs(local["nose_tip"][0]) < 1e-6
+    assert sorted(picker.mirror("L")) == ["eye_outer_R", "tragus_R"]
+    mirrored = landmark_points(ball)
+    for k in ("eye_outer", "tragus"):
+        # The sphere is symmetric about x = 0 and the plane goes through the nose tip with normal +x: the
+        # reflection of the left point lies on the surface, so the mirrored landmark is that point.
+        expect = local[f"{k}_L"] * [-1, 1, 1] + [2 * local["nose_tip"][0], 0, 0]
+        assert np.linalg.norm(mirrored[f"{k}_R"] - expect) < 1e-6
+    with pytest.raises(Exception, match="no _R landmark|side"):
+        LandmarkPicker(ball).mirror("X")
+    assert addon.ops.mimetic.mirror_landmarks(side='R') == {'FINISHED'}
+
+
+@pytest.fixture
+def generic_skin(addon, generic):
+    from mimetic.addon.scene import head_root_of, write_head
+
+    skin = head_root_of(write_head(generic))
+    addon.context.view_layer.objects.active = skin
+    skin.select_set(True)
+    return skin
+
+
+def test_export_and_import_round_trip(addon, generic, generic_skin, tmp_path):
+    from mimetic.addon.landmarks import export_landmarks, landmark_points
+    from mimetic.core.io.scan import read_landmark_points
+
+    path = tmp_path / "generic.json"
+    assert addon.ops.mimetic.export_landmarks(filepath=str(path)) == {'FINISHED'}
+    written, units, doc = read_landmark_points(path)
+    expected = generic.landmark_positions()
+    assert units is None and doc["object"] == generic_skin.name and set(written) == set(expected)
+    for k, p in expected.items():
+        assert np.linalg.norm(written[k] - p) < 1e-6                    # float32 storage
+    before = {item.name: (item.face, tuple(item.bary)) for item in generic_skin.mimetic.landmarks}
+    generic_skin.mimetic.landmarks.clear()
+    assert addon.ops.mimetic.import_landmarks(filepath=str(path)) == {'FINISHED'}
+    back = landmark_points(generic_skin)
+    assert set(back) == set(written)
+    for k in written:
+        assert np.linalg.norm(back[k] - written[k]) < 1e-6
+    # Written again: the same numbers.
+    export_landmarks(generic_skin, tmp_path / "again.json")
+    again, _, _ = read_landmark_points(tmp_path / "again.json")
+    assert max(np.abs(again[k] - written[k]).max() for k in written) < 1e-6
+    # A bad file (L and R swapped) changes nothing.
+    doc = json.loads(path.read_text())
+    doc["landmarks"]["tragus_L"], doc["landmarks"]["tragus_R"] = doc["landmarks"]["tragus_R"], \
+        doc["landmarks"]["tragus_L"]
+    doc["landmarks"]["eye_outer_L"], doc["landmarks"]["eye_outer_R"] = doc["landmarks"]["eye_outer_R"], \
+        doc["landmarks"]["eye_outer_L"]
+    doc["landmarks"]["gonion_L"], doc["landmarks"]["gonion_R"] = doc["landmarks"]["gonion_R"], \
+        doc["landmarks"]["gonion_L"]
+    doc["landmarks"]["eye_inner_L"], doc["landmarks"]["eye_inner_R"] = doc["landmarks"]["eye_inner_R"], \
+        doc["landmarks"]["eye_inner_L"]
+    doc["landmarks"]["lip_corner_L"], doc["landmarks"]["lip_corner_R"] = doc["landmarks"]["lip_corner_R"], \
+        doc["landmarks"]["lip_corner_L"]
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(doc))
+    stored = {item.name: (item.face, tuple(item.bary)) for item in generic_skin.mimetic.landmarks}
+    assert addon.ops.mimetic.import_landmarks(filepath=str(bad)) == {'CANCELLED'}
+    assert {item.name: (item.face, tuple(item.bary)) for item in generic_skin.mimetic.landmarks} == stored
+    assert len(before) == len(stored)
+
+
+def _objects(bpy):
+    return sorted(o.name for o in bpy.data.objects), sorted(c.name for c in bpy.data.collections)
+
+
+def test_fit_skull_refit_and_apply_are_undoable(addon, generic, generic_skin, tmp_path):
+    """The generic head's own skin as a scan, with its own landmarks: the fit finds the generic skull again."""
+    from mimetic.addon import skull_fit
+    from mimetic.addon.landmarks import export_landmarks
+    from mimetic.addon.scene import head_root
+
+    bpy = addon
+    path = tmp_path / "generic.json"
+    export_landmarks(generic_skin, path)
+    picked = json.loads(path.read_text())
+    doc = {"landmarks": {k: v for k, v in picked["landmarks"].items() if k in (
+        "eye_inner_L", "eye_inner_R", "eye_outer_L", "eye_outer_R", "nose_tip", "subnasale", "upper_lip",
+        "lower_lip", "lip_corner_L", "lip_corner_R", "chin", "gonion_L", "gonion_R", "tragus_L", "tragus_R")}}
+    path.write_text(json.dumps(doc))
+    scan = mesh_object(bpy, "scan", np.array([v.co[:] for v in generic_skin.data.vertices]),
+                       np.array([p.vertices[:] for p in generic_skin.data.polygons]))
+    bpy.context.view_layer.objects.active = scan
+    bpy.ops.ed.undo_push(message="before fit")
+    before = _objects(bpy)
+
+    # Bad input first: a mirrored set is refused, nothing is added.
+    flipped = {"landmarks": {k: [-v[0], v[1], v[2]] for k, v in doc["landmarks"].items()}}
+    (tmp_path / "flipped.json").write_text(json.dumps(flipped))
+    assert bpy.ops.mimetic.fit_skull(landmarks_path=str(tmp_path / "flipped.json")) == {'CANCELLED'}
+    assert _objects(bpy) == before
+
+    assert bpy.ops.mimetic.import_landmarks(filepath=str(path)) == {'FINISHED'}
+    assert bpy.ops.mimetic.fit_skull() == {'FINISHED'}
+    skin = bpy.context.active_object
+    assert head_root(skin) is skin and skin is not generic_skin and skin.name not in before[0]
+    record = skull_fit.stored_record(skin)
+    A = np.array(skin.mimetic.skull_to_head, float).reshape(4, 4)
+    ref = generic.landmark_positions()
+    for k, mm in record["per_landmark_mm"].items():
+        p = np.array(record["picked"][k])
+        assert mm == pytest.approx(np.linalg.norm(A[:3, :3] @ ref[k] + A[:3, 3] - p) * 1000, abs=1e-3)
+    assert record["rms_mm"] == pytest.approx(np.sqrt(np.mean(np.square(list(record["per_landmark_mm"].values())))))
+    assert record["rms_mm"] < 1.0        # the generic skull fitted to its own skin
+    live = skull_fit.live_residuals(skin)
+    assert live["max_mm"] == pytest.approx(record["max_mm"], abs=1e-3)
+
+    # The artist moves the cranium 5 mm: the residuals follow; Refit puts it back, undo brings the move back.
+    cranium = next(o for o in skin.children_recursive if o.mimetic.role == "CRANIUM")
+    cranium.location = (0.005, 0.0, 0.0)
+    bpy.context.view_layer.update()
+    moved = skull_fit.live_residuals(skin)
+    assert moved["rms_mm"] > record["rms_mm"] + 2.0
+    bpy.ops.ed.undo_push(message="moved")
+    bpy.context.view_layer.objects.active = cranium
+    assert bpy.ops.mimetic.refit_skull() == {'FINISHED'}
+    cranium = bpy.data.objects[cranium.name]
+    skin = bpy.data.objects[skin.name]
+    assert np.allclose(np.array(cranium.matrix_basis), np.eye(4), atol=1e-7)
+    assert skull_fit.live_residuals(skin)["rms_mm"] == pytest.approx(record["rms_mm"], abs=0.05)
+    assert bpy.ops.ed.undo() == {'FINISHED'}
+    cranium = bpy.data.objects[cranium.name]
+    assert tuple(cranium.location) == pytest.approx((0.005, 0.0, 0.0))
+
+    # Apply keeps the hand-made placement: the skull affine is the move on top of the fit; the parts follow.
+    skin = bpy.data.objects[skin.name]
+    bpy.context.view_layer.objects.active = skin
+    mandible = next(o for o in skin.children_recursive if o.mimetic.role == "MANDIBLE")
+    world_before = np.array([mandible.matrix_world @ v.co for v in mandible.data.vertices[:50]])
+    assert bpy.ops.mimetic.apply_skull_transform() == {'FINISHED'}
+    A2 = np.array(skin.mimetic.skull_to_head, float).reshape(4, 4)
+    assert np.allclose(A2[:3, 3] - A[:3, 3], [0.005, 0, 0], atol=1e-6) and np.allclose(A2[:3, :3], A[:3, :3])
+    mandible = next(o for o in skin.children_recursive if o.mimetic.role == "MANDIBLE")
+    world_after = np.array([mandible.matrix_world @ v.co for v in mandible.data.vertices[:50]])
+    assert np.allclose(world_after - world_before, [0.005, 0, 0], atol=1e-5)
+    assert skull_fit.stored_record(skin)["rms_mm"] == pytest.approx(moved["rms_mm"], abs=1e-3)
+
+    # Undo all the way: the scene as before the fit (the scan and its landmarks kept).
+    for _ in range(10):
+        if _objects(bpy)[0] == before[0]:
+            break
+        bpy.ops.ed.undo()
+    assert _objects(bpy)[0] == before[0]
+    assert "scan" in bpy.data.objects
+
+
+@pytest.fixture(scope="module")
+def lps_fit(shared_data, tmp_path_factory):
+    out = tmp_path_factory.mktemp("fit")
+    run = mimetic("fit", str(shared_data / "heads" / "leeperrysmith_mm.ply"), "--landmarks",
+                  str(LANDMARKS / "leeperrysmith_mm.json"), "--out", str(out / "lps.blend"), "--json",
+                  str(out / "lps.json"), timeout=900)
+    assert run.returncode == 0, f"exit {run.returncode}\n{run.stdout[-2000:]}\n{run.stderr[-2000:]}"
+    return out, run
+
+
+def test_cli_fit_on_the_lee_perry_smith_scan(lps_fit):
+    out, run = lps_fit
+    report = json.loads((out / "lps.json").read_text())
+    given = json.loads((LANDMARKS / "leeperrysmith_mm.json").read_text())["landmarks"]
+    assert set(report["landmarks"]) == set(given) == set(report["residuals_mm"])
+    for k, p in given.items():
+        assert np.abs(np.array(report["landmarks"][k]) - p).max() < 0.01          # mm, the file's own coordinates
+    res = np.array(list(report["residuals_mm"].values()))
+    assert report["rms_mm"] == pytest.approx(np.sqrt(np.mean(res ** 2))) and report["max_mm"] == pytest.approx(
+        res.max())
+    assert report["units"] == "mm" and 0 < report["rms_mm"] < 15
+    assert "residual RMS" in run.stdout
+    got = read_blend(out / "lps.blend", "result = [skin.name, sorted(o.mimetic.role for o in skin.children_recursive"
+                                        "), len(skin.mimetic.landmarks), 'mimetic_skull_fit' in skin]")
+    assert got[0] == report["skin"] and "CRANIUM" in got[1] and "MANDIBLE" in got[1] and got[2] >= 15 and got[3]
+
+
+def test_cli_fit_bad_input(shared_data, tmp_path):
+    scan = shared_data / "heads" / "leeperrysmith_mm.ply"
+    doc = json.loads((LANDMARKS / "leeperrysmith_mm.json").read_text())
+    doc["landmarks"] = {k: [-p[0], p[1], p[2]] for k, p in doc["landmarks"].items()}
+    (tmp_path / "mirrored.json").write_text(json.dumps(doc))
+    line = one_error_line(mimetic("fit", str(scan), "--landmarks", str(tmp_path / "mirrored.json"), "--up", "+y",
+                                  "--forward", "+z", "--out", str(tmp_path / "x.blend")), 1)
+    assert "mirrored.json" in line and "mirrored" in line and not (tmp_path / "x.blend").exists()
+    line = one_error_line(mimetic("fit", str(scan), "--out", str(tmp_path / "x.blend")), 2)
+    assert "--landmarks" in line
+    if not os.path.exists(ROOT / "core" / "fitting" / "auto_landmarks.py"):
+        line = one_error_line(mimetic("fit", str(scan), "--landmarks", "auto", "--out", str(tmp_path / "x.blend")),
+                              1)
+        assert "not available yet" in line
