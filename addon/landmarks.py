@@ -88,7 +88,7 @@ def _snap(surface, points):
     return face, bary, dist
 
 
-def _unit_factor(obj, v):
+def unit_factor(obj, v):
     """Local units -> metres for the checks: 1 on a head's skin (head frame), else from the mesh's size
     (core.io.scan.choose_units on its largest extent, the way scans are read)."""
     if obj.mimetic.role == "SKIN":
@@ -101,10 +101,10 @@ def _unit_factor(obj, v):
 
 def check_object_landmarks(obj, points, source, surface=None):
     """core.fitting.landmarks.check_landmarks on local positions of `obj` (name -> (3,)): in metres by the object's
-    unit (see _unit_factor); the axes are checked only on a head's skin, whose local frame is the head frame.
+    unit (see unit_factor); the axes are checked only on a head's skin, whose local frame is the head frame.
     Returns the check's report."""
     v, f = object_surface(obj) if surface is None else surface
-    k = _unit_factor(obj, v)
+    k = unit_factor(obj, v)
     return core_landmarks.check_landmarks({n: np.asarray(p, float) * k for n, p in points.items()}, source,
                                           TriMesh(v * k, f, obj.name), check_axes=obj.mimetic.role == "SKIN")
 

@@ -118,7 +118,10 @@ def fit_skull_on_scan(context, obj, landmarks=None, units="auto"):
     source = landmarks if isinstance(landmarks, str) and landmarks else f"object '{obj.name}'"
     if not marks:
         raise MimeticError(f"object '{obj.name}' has no landmarks: pick them (Pick Landmarks) or import a file")
-    core_landmarks.check_names(sorted(marks), source)
+    # What holds in any frame is checked before the axes are found from the landmarks (a mirrored set would
+    # otherwise mislead the axes, and the message would be about them).
+    k = blender_landmarks.unit_factor(obj, world)
+    core_landmarks.check_landmarks({n: p * k for n, p in marks.items()}, source, check_axes=False)
     mesh, report = normalise_scan(world, faces, name=obj.name, units=units, up="auto", forward="auto",
                                   landmarks=marks)
     if report["axes_doubts"]:

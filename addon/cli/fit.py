@@ -37,6 +37,7 @@ def auto_landmarks(skin):
 
 def _load_mesh_scan(args):
     """(skin TriMesh head frame, scan report, picked name -> (3,) metres head frame, source) of a mesh file."""
+    from ...core.fitting.landmarks import check_landmarks
     from ...core.io.scan import UNIT_FACTORS, load_scan, normalise_scan, read_landmark_points, read_landmarks
 
     if args.landmarks == "auto":
@@ -49,6 +50,8 @@ def _load_mesh_scan(args):
         raw, first = load_scan(args.input, units=args.units, up="none", forward="none")
         k = first["unit_factor"]
         scale = UNIT_FACTORS[units] / k if units else 1.0
+        # What holds in any frame first: a mirrored set would mislead the axes found from it.
+        check_landmarks({n: p * scale * k for n, p in points.items()}, args.landmarks, check_axes=False)
         skin, report = normalise_scan(raw.vertices / k, raw.faces, name=args.input, units=first["units"],
                                       up="auto", forward="auto", landmarks={n: p * scale for n, p in points.items()})
         skin.name = raw.name

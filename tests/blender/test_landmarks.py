@@ -139,6 +139,14 @@ def test_mirror_gives_the_reflected_point(addon, ball):
     assert addon.ops.mimetic.mirror_landmarks(side='R') == {'FINISHED'}
 
 
+@pytest.fixture(scope="module")
+def generic():
+    """The generic head the fit itself uses (core.anatomy.generic_head.shared_generic_head: built once)."""
+    from mimetic.core.anatomy.generic_head import shared_generic_head
+
+    return shared_generic_head()
+
+
 @pytest.fixture
 def generic_skin(addon, generic):
     from mimetic.addon.scene import head_root_of, write_head
@@ -186,7 +194,8 @@ def test_export_and_import_round_trip(addon, generic, generic_skin, tmp_path):
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps(doc))
     stored = {item.name: (item.face, tuple(item.bary)) for item in generic_skin.mimetic.landmarks}
-    assert addon.ops.mimetic.import_landmarks(filepath=str(bad)) == {'CANCELLED'}
+    with pytest.raises(RuntimeError, match="bad.json: the landmark set is mirrored: eye_inner_L/eye_inner_R"):
+        addon.ops.mimetic.import_landmarks(filepath=str(bad))
     assert {item.name: (item.face, tuple(item.bary)) for item in generic_skin.mimetic.landmarks} == stored
     assert len(before) == len(stored)
 
@@ -218,11 +227,13 @@ def test_fit_skull_refit_and_apply_are_undoable(addon, generic, generic_skin, tm
     # Bad input first: a mirrored set is refused, nothing is added.
     flipped = {"landmarks": {k: [-v[0], v[1], v[2]] for k, v in doc["landmarks"].items()}}
     (tmp_path / "flipped.json").write_text(json.dumps(flipped))
-    assert bpy.ops.mimetic.fit_skull(landmarks_path=str(tmp_path / "flipped.json")) == {'CANCELLED'}
+    with pytest.raises(RuntimeError, match="flipped.json: the landmark set is mirrored"):
+        bpy.ops.mimetic.fit_skull(landmarks_path=str(tmp_path / "flipped.json"))
     assert _objects(bpy) == before
 
-    assert bpy.ops.mimetic.import_landmarks(filepath=str(path)) == {'FINISHED'}
-    assert bpy.ops.mimetic.fit_skull() == {'FINISHED'}
+    # As from the UI: each operator pushes its undo step ('EXEC_DEFAULT', undo=True).
+    assert bpy.ops.mimetic.import_landmarks('EXEC_DEFAULT', True, filepath=str(path)) == {'FINISHED'}
+    assert bpy.ops.mimetic.fit_skull('EXEC_DEFAULT', True) == {'FINISHED'}
     skin = bpy.context.active_object
     assert head_root(skin) is skin and skin is not generic_skin and skin.name not in before[0]
     record = skull_fit.stored_record(skin)
@@ -238,32 +249,39 @@ def test_fit_skull_refit_and_apply_are_undoable(addon, generic, generic_skin, tm
 
     # The artist moves the cranium 5 mm: the residuals follow; Refit puts it back, undo brings the move back.
     cranium = next(o for o in skin.children_recursive if o.mimetic.role == "CRANIUM")
+    skin_name, cranium_name = skin.name, cranium.name
     cranium.location = (0.005, 0.0, 0.0)
     bpy.context.view_layer.update()
     moved = skull_fit.live_residuals(skin)
     assert moved["rms_mm"] > record["rms_mm"] + 2.0
     bpy.ops.ed.undo_push(message="moved")
     bpy.context.view_layer.objects.active = cranium
-    assert bpy.ops.mimetic.refit_skull() == {'FINISHED'}
-    cranium = bpy.data.objects[cranium.name]
-    skin = bpy.data.objects[skin.name]
+    assert bpy.ops.mimetic.refit_skull('EXEC_DEFAULT', True) == {'FINISHED'}
+    cranium, skin = bpy.data.objects[cranium_name], bpy.data.objects[skin_name]
     assert np.allclose(np.array(cranium.matrix_basis), np.eye(4), atol=1e-7)
     assert skull_fit.live_residuals(skin)["rms_mm"] == pytest.approx(record["rms_mm"], abs=0.05)
     assert bpy.ops.ed.undo() == {'FINISHED'}
-    cranium = bpy.data.objects[cranium.name]
+    cranium = bpy.data.objects[cranium_name]
     assert tuple(cranium.location) == pytest.approx((0.005, 0.0, 0.0))
 
-    # Apply keeps the hand-made placement: the skull affine is the move on top of the fit; the parts follow.
-    skin = bpy.data.objects[skin.name]
+    # Apply keeps the hand-made placement: the skull affine is the move on top of the fit, the cranium's transform
+    # back to rest, and every part stays where the artist saw it (the mandible rode on the moved cranium).
+    skin = bpy.data.objects[skin_name]
     bpy.context.view_layer.objects.active = skin
-    mandible = next(o for o in skin.children_recursive if o.mimetic.role == "MANDIBLE")
-    world_before = np.array([mandible.matrix_world @ v.co for v in mandible.data.vertices[:50]])
-    assert bpy.ops.mimetic.apply_skull_transform() == {'FINISHED'}
+
+    def seen():
+        return {o.mimetic.role: np.array([o.matrix_world @ v.co for v in o.data.vertices[:50]])
+                for o in skin.children_recursive if o.type == 'MESH'}
+
+    world_before = seen()
+    assert bpy.ops.mimetic.apply_skull_transform('EXEC_DEFAULT', True) == {'FINISHED'}
     A2 = np.array(skin.mimetic.skull_to_head, float).reshape(4, 4)
     assert np.allclose(A2[:3, 3] - A[:3, 3], [0.005, 0, 0], atol=1e-6) and np.allclose(A2[:3, :3], A[:3, :3])
-    mandible = next(o for o in skin.children_recursive if o.mimetic.role == "MANDIBLE")
-    world_after = np.array([mandible.matrix_world @ v.co for v in mandible.data.vertices[:50]])
-    assert np.allclose(world_after - world_before, [0.005, 0, 0], atol=1e-5)
+    assert np.allclose(np.array(bpy.data.objects[cranium_name].matrix_basis), np.eye(4), atol=1e-7)
+    world_after = seen()
+    assert set(world_after) == set(world_before) >= {"CRANIUM", "MANDIBLE", "EYE_L"}
+    for role in world_before:
+        assert np.abs(world_after[role] - world_before[role]).max() < 1e-6, role
     assert skull_fit.stored_record(skin)["rms_mm"] == pytest.approx(moved["rms_mm"], abs=1e-3)
 
     # Undo all the way: the scene as before the fit (the scan and its landmarks kept).
