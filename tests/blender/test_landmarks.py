@@ -117,7 +117,6 @@ def test_mirror_gives_the_reflected_point(addon, ball):
 
     picker = LandmarkPicker(ball)
     W = np.array(ball.matrix_world, float)
-    Winv = np.linalg.inv(W)
     # A midline point on the local x = 0 plane (local ray along -y in that plane), then two left points.
     for name, local_o, local_d in (("nose_tip", [0.0, -1.0, 0.01], [0, 1, 0]),
                                    ("eye_outer_L", [0.07, -1.0, 0.03], [0, 1, 0]),
@@ -134,7 +133,9 @@ def test_mirror_gives_the_reflected_point(addon, ball):
         # reflection of the left point lies on the surface, so the mirrored landmark is that point.
         expect = local[f"{k}_L"] * [-1, 1, 1] + [2 * local["nose_tip"][0], 0, 0]
         assert np.linalg.norm(mirrored[f"{k}_R"] - expect) < 1e-6
-    with pytest.raises(Exception, match="no _R landmark|side"):
+    from mimetic.core.errors import MimeticError
+
+    with pytest.raises(MimeticError, match="mirror side must be 'L' or 'R'"):
         LandmarkPicker(ball).mirror("X")
     assert addon.ops.mimetic.mirror_landmarks(side='R') == {'FINISHED'}
 
