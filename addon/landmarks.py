@@ -159,9 +159,14 @@ class LandmarkPicker:
         self.obj = obj
         self.names = tuple(names)
         self.surface = object_surface(obj)
-        stored = obj.get(PICK_PROPERTY)
-        self.current = stored if stored in self.names else self._next_unset(None)
-        self._store_current()
+        if obj.get(PICK_PROPERTY) not in self.names:
+            self._ask(self._next_unset(None))
+
+    @property
+    def current(self):
+        """The name the next pick sets, kept on the object (the panel or another picker may change it)."""
+        stored = self.obj.get(PICK_PROPERTY)
+        return stored if stored in self.names else None
 
     def is_set(self, name):
         return name in self.obj.mimetic.landmarks
@@ -173,22 +178,24 @@ class LandmarkPicker:
                 return k
         return None
 
-    def _store_current(self):
-        self.obj[PICK_PROPERTY] = self.current or ""
+    def _ask(self, name):
+        self.obj[PICK_PROPERTY] = name or ""
 
     def select(self, name):
         """Ask for `name` next (to redo it). Raises MimeticError for a name not in the set."""
         if name not in self.names:
             raise MimeticError(f"'{name}' is not a landmark of the pick set ({', '.join(self.names)})")
-        self.current = name
-        self._store_current()
+        self._ask(name)
 
     def pick(self, origin, direction):
         """Cast a ray (origin (3,), direction (3,), world space) at the object; on a hit store it under the current
         name and ask for the next unset one. Returns (name, local point (3,)) or None when the ray misses or every
         name is set."""
         if self.current is None:
-            return None
+            # All were set when last asked; one may have been cleared since.
+            self._ask(self._next_unset(None))
+            if self.current is None:
+                return None
         W = np.array(self.obj.matrix_world, float)
         inv = np.linalg.inv(W)
         o = inv[:3, :3] @ np.asarray(origin, float) + inv[:3, 3]
@@ -200,8 +207,7 @@ class LandmarkPicker:
         p = o + t[0] * d
         name = self.current
         set_landmark(self.obj, name, face[0], barycentric(v[f[face[0]]], p))
-        self.current = self._next_unset(name)
-        self._store_current()
+        self._ask(self._next_unset(name))
         return name, p
 
     def mirror(self, side="L"):
@@ -219,6 +225,5 @@ class LandmarkPicker:
         for k, fi, b in zip(targets, face, bary):
             set_landmark(self.obj, k, fi, b)
         if self.current in targets:
-            self.current = self._next_unset(self.current)
-            self._store_current()
+            self._ask(self._next_unset(self.current))
         return targets

@@ -50,7 +50,10 @@ class MIMETIC_OT_pick_landmarks(_LandmarkOperator):
         from ..addon.landmarks import LandmarkPicker
         from ..core.errors import MimeticError
 
-        if context.area is None or context.area.type != 'VIEW_3D':
+        area = context.area
+        region = None if area is None or area.type != 'VIEW_3D' else \
+            next((r for r in area.regions if r.type == 'WINDOW'), None)
+        if region is None:
             self.report({'ERROR'}, "Pick Landmarks works in a 3D Viewport")
             return {'CANCELLED'}
         try:
@@ -58,32 +61,41 @@ class MIMETIC_OT_pick_landmarks(_LandmarkOperator):
         except MimeticError as e:
             self.report({'ERROR'}, str(e))
             return {'CANCELLED'}
-        self._header(context)
+        # Invoked from the sidebar, context.region is the sidebar: rays come from the viewport's own region.
+        self._area, self._region, self._rv3d = area, region, area.spaces.active.region_3d
+        self._header()
         context.window_manager.modal_handler_add(self)
         return {'RUNNING_MODAL'}
 
-    def _header(self, context):
+    def _header(self):
         name = self._picker.current
-        context.area.header_text_set(f"Pick landmark: {name} — click on the surface; right click or Esc ends"
-                                     if name else "All landmarks set — right click or Esc ends")
+        self._area.header_text_set(f"Pick landmark: {name} — click on the surface; right click or Esc ends"
+                                   if name else "All landmarks set — right click or Esc ends")
 
     def modal(self, context, event):
         from bpy_extras import view3d_utils
 
         if event.type in {'RIGHTMOUSE', 'ESC'} and event.value == 'PRESS':
-            context.area.header_text_set(None)
+            self._area.header_text_set(None)
             return {'FINISHED'}
-        if event.type == 'LEFTMOUSE' and event.value == 'PRESS':
-            region, rv3d = context.region, context.region_data
-            xy = (event.mouse_region_x, event.mouse_region_y)
-            origin = view3d_utils.region_2d_to_origin_3d(region, rv3d, xy)
-            direction = view3d_utils.region_2d_to_vector_3d(region, rv3d, xy)
-            hit = self._picker.pick(origin, direction)
-            if hit is None:
-                self.report({'WARNING'}, "missed the surface")
-            self._header(context)
-            context.area.tag_redraw()
+        if event.type == 'Z' and event.ctrl:
+            # Undo under a running pick would pull the mesh from under it: end the pick first.
+            self.report({'WARNING'}, "end the pick (right click or Esc) before undoing")
             return {'RUNNING_MODAL'}
+        region = self._region
+        x, y = event.mouse_x - region.x, event.mouse_y - region.y
+        inside = 0 <= x < region.width and 0 <= y < region.height
+        if event.type == 'LEFTMOUSE' and event.value == 'PRESS' and inside:
+            origin = view3d_utils.region_2d_to_origin_3d(region, self._rv3d, (x, y))
+            direction = view3d_utils.region_2d_to_vector_3d(region, self._rv3d, (x, y))
+            if self._picker.pick(origin, direction) is None:
+                self.report({'WARNING'}, "missed the surface")
+            self._header()
+            self._area.tag_redraw()
+            return {'RUNNING_MODAL'}
+        # Navigation and clicks on the sidebar (to redo a name) go through; the header follows the panel.
+        if event.type == 'LEFTMOUSE' and event.value == 'RELEASE':
+            self._header()
         return {'PASS_THROUGH'}
 
 

@@ -69,6 +69,55 @@ def world_landmark(obj, name):
     return W[:3, :3] @ p + W[:3, 3]
 
 
+class Layout:
+    """Stands in for a UILayout (background mode draws nothing): records labels and operators, checks icons and
+    the operator properties a button sets."""
+
+    def __init__(self, calls=None):
+        self.calls = [] if calls is None else calls
+
+    def label(self, text="", icon='NONE'):
+        import bpy
+
+        assert icon in bpy.types.UILayout.bl_rna.functions["label"].parameters["icon"].enum_items.keys(), icon
+        self.calls.append(("label", text))
+
+    def operator(self, idname, text="", icon='NONE', emboss=True):
+        import bpy
+
+        self.label(icon=icon)
+        self.calls.pop()
+        module, name = idname.split(".")
+        props = getattr(getattr(bpy.ops, module), name).get_rna_type().properties.keys()
+        calls = self.calls
+        calls.append(("operator", idname, text))
+
+        class Props:
+            def __setattr__(self, key, value):
+                assert key in props, (idname, key)
+                calls.append(("set", idname, key, value))
+
+        return Props()
+
+    def column(self, align=False):
+        return Layout(self.calls)
+
+    row = column
+
+    def separator(self):
+        pass
+
+
+def draw_landmarks_panel(bpy, obj):
+    from types import SimpleNamespace
+
+    ctx = SimpleNamespace(active_object=obj)
+    assert bpy.types.MIMETIC_PT_landmarks.poll(ctx)
+    layout = Layout()
+    bpy.types.MIMETIC_PT_landmarks.draw(SimpleNamespace(layout=layout), ctx)
+    return layout.calls
+
+
 def test_pick_hits_the_surface_and_walks_the_names(ball):
     from mimetic.addon.landmarks import PICK_PROPERTY, LandmarkPicker
     from mimetic.core.fitting.landmarks import PICK_ORDER
@@ -98,6 +147,15 @@ def test_pick_hits_the_surface_and_walks_the_names(ball):
     assert np.linalg.norm(after - brute_ray(tris, o, np.array([0.0, 0.0, -1.0]))) < 1e-4
     assert np.linalg.norm(after - before) > 0.01 and picker.current == PICK_ORDER[4]
     assert len(ball.mimetic.landmarks) == 4
+    # The panel: four of fifteen set, a button per name (it makes that name the next one), clear for the set ones,
+    # Fit Skull for a mesh that is not a head yet.
+    import bpy
+
+    calls = draw_landmarks_panel(bpy, ball)
+    assert ("label", "ball: 4 of 15 set") in calls
+    assert [c[3] for c in calls if c[:3] == ("set", "mimetic.select_landmark", "name")] == list(PICK_ORDER)
+    assert [c[3] for c in calls if c[:3] == ("set", "mimetic.clear_landmark", "name")] == list(PICK_ORDER[:4])
+    assert ("operator", "mimetic.fit_skull", "") in calls and ("set", "mimetic.mirror_landmarks", "side", "R") in calls
 
 
 def test_pick_operator_execute_path(addon, ball):
@@ -247,6 +305,10 @@ def test_fit_skull_refit_and_apply_are_undoable(addon, generic, generic_skin, tm
     assert record["rms_mm"] < 1.0        # the generic skull fitted to its own skin
     live = skull_fit.live_residuals(skin)
     assert live["max_mm"] == pytest.approx(record["max_mm"], abs=1e-3)
+    calls = draw_landmarks_panel(bpy, skin)
+    texts = [c[2] for c in calls if c[:2] == ("operator", "mimetic.select_landmark")]
+    assert len(texts) == 15 and all(t.endswith(" mm") for t in texts)          # each landmark's residual
+    assert {("operator", "mimetic.refit_skull", ""), ("operator", "mimetic.apply_skull_transform", "")} <= set(calls)
 
     # The artist moves the cranium 5 mm: the residuals follow; Refit puts it back, undo brings the move back.
     cranium = next(o for o in skin.children_recursive if o.mimetic.role == "CRANIUM")
@@ -335,3 +397,34 @@ def test_cli_fit_bad_input(shared_data, tmp_path):
         line = one_error_line(mimetic("fit", str(scan), "--landmarks", "auto", "--out", str(tmp_path / "x.blend")),
                               1)
         assert "not available yet" in line
+
+
+def test_cli_fit_on_a_blend_uses_the_stored_landmarks(addon, generic_skin, tmp_path):
+    """A .blend holding a scan with landmarks on it (the generic skin, copied as a plain mesh, its landmarks moved
+    onto the copy): the head is added beside the scan, the report's landmarks are the object's local ones."""
+    from mimetic.addon.landmarks import landmark_points, set_landmark
+
+    bpy = addon
+    scan = mesh_object(bpy, "scan", np.array([v.co[:] for v in generic_skin.data.vertices]),
+                       np.array([p.vertices[:] for p in generic_skin.data.polygons]))
+    scan.location = (0.2, 0.0, 0.0)
+    for item in generic_skin.mimetic.landmarks:
+        if item.name in ("eye_inner_L", "eye_inner_R", "eye_outer_L", "eye_outer_R", "nose_tip", "chin",
+                         "lip_corner_L", "lip_corner_R", "tragus_L", "tragus_R"):
+            set_landmark(scan, item.name, item.face, item.bary)
+    local = landmark_points(scan)
+    for coll in list(generic_skin.users_collection):
+        for o in list(coll.objects):
+            bpy.data.objects.remove(o)
+    src = tmp_path / "scan.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(src), check_existing=False)
+    run = mimetic("fit", str(src), "--out", str(tmp_path / "out.blend"), "--json", str(tmp_path / "r.json"))
+    assert run.returncode == 0, run.stderr[-2000:]
+    report = json.loads((tmp_path / "r.json").read_text())
+    assert set(report["landmarks"]) == set(local) == set(report["residuals_mm"])
+    for k, p in local.items():
+        assert np.abs(np.array(report["landmarks"][k]) - p).max() < 1e-8
+    assert report["scan_object"] == "scan" and report["rms_mm"] < 1.0
+    got = read_blend(tmp_path / "out.blend", "result = [skin.name, 'scan' in bpy.data.objects, "
+                                             "len(bpy.data.objects['scan'].mimetic.landmarks)]")
+    assert got == [report["skin"], True, len(local)]
