@@ -391,6 +391,10 @@ def test_cli_fit_bad_input(shared_data, tmp_path):
     line = one_error_line(mimetic("fit", str(scan), "--landmarks", str(tmp_path / "mirrored.json"), "--up", "+y",
                                   "--forward", "+z", "--out", str(tmp_path / "x.blend")), 1)
     assert "mirrored.json" in line and "mirrored" in line and not (tmp_path / "x.blend").exists()
+    # The fixture is +y up, +z forward: told +z up, +y forward, the face would lie on its back.
+    line = one_error_line(mimetic("fit", str(scan), "--landmarks", str(LANDMARKS / "leeperrysmith_mm.json"), "--up",
+                                  "+z", "--forward", "+y", "--out", str(tmp_path / "x.blend")), 1)
+    assert "axes contradict the landmarks" in line and "up is +y and forward +z" in line
     line = one_error_line(mimetic("fit", str(scan), "--out", str(tmp_path / "x.blend")), 2)
     assert "--landmarks" in line
     if not os.path.exists(ROOT / "core" / "fitting" / "auto_landmarks.py"):
