@@ -86,8 +86,8 @@ def test_refinement_leaves_the_generic_head_on_itself_where_it_is(head):
 
 
 def test_containment_pushes_bone_back_under_a_skin_pressed_onto_the_chin(head):
-    # Press the skin in around the chin by up to 16 mm (at the nearest vertex) (a thinner chin than the skull expects): the mandible now
-    # pokes through it.
+    # Press the skin in around the chin, by 16 mm at its nearest vertex (a thinner chin than the skull expects): the
+    # mandible now pokes through it.
     v = head.skin.vertices.copy()
     chin = head.landmark_positions()["chin"]
     d = np.linalg.norm(v - chin, axis=1)
