@@ -151,6 +151,7 @@ def write_scan_head(context, prepared, picked, name):
     (and leaves nothing behind) when there are too few landmarks or the fit fails."""
     from ..core.anatomy.generic_head import shared_generic_head
     from ..core.fitting.head_on_scan import fit_head_to_scan
+    from ..core.fitting.landmarks import check_landmarks
     from .scene import head_root_of, write_head
 
     missing = [k for k in REQUIRED_LANDMARKS if k not in picked]
@@ -158,6 +159,8 @@ def write_scan_head(context, prepared, picked, name):
         raise MimeticError(f"'{name}': a head needs landmarks on the scan — at least {', '.join(REQUIRED_LANDMARKS)} "
                            f"(missing: {', '.join(missing)}); give a landmark JSON file, or parent empties named "
                            f"after them to the scan")
+    # Mirrored sets, wrong units or axes, points off the scan: caught with a message before any work.
+    check_landmarks(picked, f"'{name}'", prepared.cage)
     head, fit = fit_head_to_scan(prepared.cage, picked, shared_generic_head(), name=name)
     collection = write_head(head, context=context)
     skin = head_root_of(collection)

@@ -22,6 +22,7 @@ from ..anatomy.head import Head
 from ..errors import MimeticError
 from ..fitting.head_frame import detect_head_frame
 from ..fitting.head_on_scan import fit_head_to_scan
+from ..fitting.landmarks import check_landmarks
 from ..geometry.cleanup import clean_mesh
 from ..geometry.mesh import TriMesh, edges_with_counts
 
@@ -359,6 +360,7 @@ def head_from_scan(path: str | os.PathLike[str], landmarks_json: str | os.PathLi
     t = time.perf_counter()
     skin, scan_report = load_scan(path, units=units, up=up, forward=forward, largest_component=largest_component)
     picked, weights, _ = read_landmarks(landmarks_json, scan_report)
+    check_landmarks(picked, str(landmarks_json), skin, scan_report.get("file_to_head"))
     timings["load_s"] = time.perf_counter() - t
     t = time.perf_counter()
     generic = shared_generic_head()
