@@ -64,3 +64,28 @@ def quality_report(vertices: np.ndarray, faces: np.ndarray, feature_points: Sequ
     if feature_points is not None and len(feature_points):
         report["feature_density_ratio"] = region_density(v, f, np.stack(feature_points), feature_radius)
     return report
+
+
+def deformation_damage(rest: np.ndarray, posed: np.ndarray, faces: np.ndarray, collapse_deg: float = 5.0,
+                       sound_deg: float = 15.0) -> dict[str, int | float]:
+    """What a pose did to the triangles: inverted (the face normal turned more than 90 degrees from its rest
+    direction: a fold) and collapsed (the minimum angle fell under collapse_deg where it was above sound_deg at
+    rest: a spike or a slit), with the worst minimum angle among the faces that were sound.
+
+    rest, posed: (n, 3) float64 metres, the same vertices before and after. faces: (m, 3) int.
+    Returns a dict: inverted, collapsed (counts), worst_sound_min_angle_deg.
+    """
+    r = np.asarray(rest, dtype=np.float64)
+    p = np.asarray(posed, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+
+    def normals(v):
+        t = v[f]
+        return np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+
+    n0, n1 = normals(r), normals(p)
+    inverted = np.einsum("ij,ij->i", n0, n1) < 0
+    a0, a1 = min_angles_deg(r, f), min_angles_deg(p, f)
+    sound = a0 > sound_deg
+    return {"inverted": int(inverted.sum()), "collapsed": int((sound & (a1 < collapse_deg)).sum()),
+            "worst_sound_min_angle_deg": float(a1[sound].min()) if sound.any() else float("nan")}
