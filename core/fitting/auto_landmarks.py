@@ -1,24 +1,30 @@
-"""Landmarks found on a skin mesh without clicks (issue 12 item 1): geometry first, then the generic head registered
-onto the skin carries its own landmarks over, then the midline ones are put back on their definitions.
+"""Landmarks found on a skin mesh without clicks (issue 12 item 1), from its geometry and the generic head.
 
 1. The head frame (core.fitting.head_frame.detect_head_frame): the mirror plane and the direction the nose points.
    The nose tip is the skin's most anterior point near the mirror plane.
-2. A similarity of the generic head's face onto the skin by trimmed iterated closest points (Besl & McKay 1992 with
-   Umeyama's 1991 similarity per step, core.fitting.affine.fit_similarity), started from the two frames with the
-   nose tips together, at the generic's size.
-3. The generic skin registered onto the skin from there, with no landmark terms (core.fitting.generic_to_scan,
-   optimal-step non-rigid ICP); the generic head's landmarks, bound to its faces, ride along.
-4. The midline landmarks re-found on the skin's own midline profile (the most anterior surface point at each height
-   in the mirror plane) near where the registration put them, by the definitions the fixtures and the generic head
-   use: nose_tip the most anterior point of the nose; upper_lip / lower_lip the most anterior points above / below
-   the stomion; subnasale the deepest point behind the chord from the nose tip to the upper lip; chin the most anterior
-   point below the mentolabial fold (the deepest point under the lower lip). The paired landmarks (eye and lip
-   corners, gonion, tragus) keep the registration's positions.
+2. A similarity of the generic head's face onto the skin by trimmed iterated closest points (Besl & McKay 1992, with
+   Umeyama's 1991 similarity per step: core.fitting.affine.fit_similarity), started from the two frames with the nose
+   tips together at several sizes; each result is scored both ways (the template's face to the skin, and the skin in
+   the mapped face box back to the template, which a too-small template cannot cover) and the best kept.
+3. The midline landmarks from the skin's own profile (the most anterior surface point at each height in the mirror
+   plane), scale-free: going down from the nose tip the smoothed profile turns back at the subnasale, forward at the
+   upper lip, back at the stomion, forward at the lower lip, back at the mentolabial fold and forward at the chin
+   (the fixtures' and the generic head's definitions: most anterior points of the lips above / below the stomion and
+   of the chin below the fold); subnasale is then the deepest point behind the chord from the nose tip to the upper
+   lip.
+4. The generic skin registered onto the skin (core.fitting.generic_to_scan, optimal-step non-rigid ICP) from the
+   similarity, with those midline points as landmark terms; the generic head's other landmarks (eye and lip corners,
+   gonion, tragus...), bound to its faces, ride along. Each _L/_R pair is then made mirror-symmetric across the
+   mirror plane.
 Every landmark ends on the skin surface (its closest point). Positions are metres in the skin's frame.
+
+Measured (tests/benchmarks/register.py): the midline landmarks fall within 5 mm of the hand-picked ones on both shared
+scans; the eye corners (10-25 mm) and the lateral points do not yet meet the issue's 10 mm: nothing in step 4 finds
+the eyes themselves, so they land where the generic head's proportions put them.
 """
 
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -28,7 +34,7 @@ from ..errors import MimeticError
 from ..geometry.mesh import TriMesh, face_normals, vertex_normals
 from ..geometry.proximity import build_bvh, closest_points, ray_hits
 from .affine import fit_similarity
-from .generic_to_scan import face_region, register_generic
+from .generic_to_scan import STIFFNESS, face_region, register_generic
 from .head_frame import detect_head_frame
 
 # Vertices within this distance of the mirror plane count for the nose tip (metres).
@@ -37,14 +43,17 @@ MIDLINE_BAND_M = 0.012
 ICP_ITERATIONS = 30
 ICP_KEEP = 0.8
 ICP_MAX_NORMAL_DEG = 60.0
-# Midline profile: heights sampled every PROFILE_STEP_M; each midline landmark is searched within WINDOW_M
-# (up/down) of where the registration put it.
+# Similarity starts: sizes relative to the generic head (scans seen: 0.66 for Igea, 0.83 for Lee Perry-Smith);
+# the score's skin points are at most SCORE_POINTS vertices.
+START_SCALES = (0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.2)
+SCORE_POINTS = 60000
+# Midline profile: heights sampled every PROFILE_STEP_M.
 PROFILE_STEP_M = 0.0005
-WINDOW_M = 0.008
-MIDLINE = ("nose_tip", "subnasale", "upper_lip", "lower_lip", "chin")
-# Stiffness schedule of the registration (generic_to_scan.STIFFNESS's stiff end): with no landmark terms, the soft
-# stages let the template slide along the surface, and the carried landmarks with it.
-STIFFNESS = (50.0, 25.0, 12.0, 6.0, 3.0)
+# The profile: smoothed over PROFILE_SMOOTH_M; a turn counts once the profile comes back PROFILE_HYSTERESIS_M;
+# searched PROFILE_REACH_M (times the similarity's scale) below the nose tip (the generic's chin is 70 mm below it).
+PROFILE_SMOOTH_M = 0.001
+PROFILE_HYSTERESIS_M = 0.0005
+PROFILE_REACH_M = 0.11
 # The confidence of detect_head_frame below which the frame is not trusted.
 MIN_FRAME_CONFIDENCE = 0.2
 
@@ -91,59 +100,85 @@ def _profile(skin, bvh, R, origin, z_lo, z_hi):
     return zs, pts
 
 
-def _most_anterior(pts, mask):
-    """Index of the most anterior (smallest y) point under mask, or -1."""
-    y = np.where(mask & np.isfinite(pts[:, 1]), pts[:, 1], np.inf)
-    i = int(np.argmin(y))
-    return i if np.isfinite(y[i]) else -1
+def _turning_points(y, hysteresis):
+    """Alternating maxima and minima of y (h,) walking from index 0, which is taken as a minimum: each turning point
+    is confirmed once y has come back from it by more than hysteresis (the zigzag of a profile). Returns indices."""
+    out = []
+    looking_for_max = True
+    best = 0
+    for i in range(1, len(y)):
+        if looking_for_max:
+            if y[i] > y[best]:
+                best = i
+            elif y[best] - y[i] > hysteresis:
+                out.append(best)
+                looking_for_max, best = False, i
+        else:
+            if y[i] < y[best]:
+                best = i
+            elif y[i] - y[best] > hysteresis:
+                out.append(best)
+                looking_for_max, best = True, i
+    return out
 
 
-def _refine_midline(skin, bvh, R, origin, carried):
-    """Midline landmarks on their definitions (module docstring, step 4), near the carried positions (frame
-    coordinates). Returns name -> (3,) frame coordinates and the names found."""
-    out = {}
-    z = {k: float(carried[k][2]) for k in MIDLINE}
-    zs, prof = _profile(skin, bvh, R, origin, z["chin"] - 2 * WINDOW_M, z["nose_tip"] + 2 * WINDOW_M)
-    near = {k: np.abs(zs - z[k]) <= WINDOW_M for k in MIDLINE}
-    i_tip = _most_anterior(prof, near["nose_tip"])
-    if i_tip < 0:
-        return out
-    out["nose_tip"] = prof[i_tip]
-    stomion = 0.5 * (z["upper_lip"] + z["lower_lip"])
-    i_ul = _most_anterior(prof, near["upper_lip"] & (zs > stomion) & (zs < zs[i_tip]))
-    if i_ul >= 0:
-        out["upper_lip"] = prof[i_ul]
-        # Subnasale: the deepest point behind the chord from the nose tip to the upper lip.
-        between = (zs < zs[i_tip]) & (zs > zs[i_ul]) & np.isfinite(prof[:, 1])
-        if between.any():
-            a, b = prof[i_tip, 1:], prof[i_ul, 1:]
-            chord = (b - a) / np.linalg.norm(b - a)
-            rel = prof[between][:, 1:] - a
-            depth = rel[:, 0] * chord[1] - rel[:, 1] * chord[0]       # signed distance behind the chord (+y side)
-            out["subnasale"] = prof[between][int(np.argmax(depth))]
-    i_ll = _most_anterior(prof, near["lower_lip"] & (zs < stomion))
-    if i_ll >= 0:
-        out["lower_lip"] = prof[i_ll]
-        # Mentolabial fold: the deepest point below the lower lip, above the chin's window; the chin below it.
-        fold_zone = (zs < zs[i_ll]) & (zs > z["chin"]) & np.isfinite(prof[:, 1])
-        fold_z = zs[fold_zone][int(np.argmax(prof[fold_zone, 1]))] if fold_zone.any() else z["chin"] + WINDOW_M
-        i_ch = _most_anterior(prof, near["chin"] & (zs < fold_z))
-        if i_ch >= 0:
-            out["chin"] = prof[i_ch]
+def _midline_landmarks(skin, bvh, R, origin, tip_local, reach):
+    """The midline landmarks from the profile below the nose tip (frame coordinates, metres; reach: how far down
+    to look). Going down from the nose tip the profile turns: subnasale (back), upper lip (forward), stomion (back),
+    lower lip (forward), mentolabial fold (back), chin (forward), then under the chin. Returns name -> (3,) frame
+    coordinates (empty when the profile does not show the six turns)."""
+    zs, prof = _profile(skin, bvh, R, origin, float(tip_local[2]) - reach, float(tip_local[2]))
+    zs, prof = zs[::-1], prof[::-1]                        # from the nose tip downward
+    y = prof[:, 1].copy()
+    missing = ~np.isfinite(y)
+    y[missing] = np.nanmax(y) if (~missing).any() else 0.0  # a ray into a mouth opening: as deep as the deepest
+    k = max(1, int(round(PROFILE_SMOOTH_M / PROFILE_STEP_M)))
+    ys = np.convolve(np.pad(y, k, mode="edge"), np.ones(2 * k + 1) / (2 * k + 1), mode="valid")
+    turns = _turning_points(ys, PROFILE_HYSTERESIS_M)
+    if len(turns) < 6:
+        return {}
+    sn, ul, _stomion, ll, _fold, ch = turns[:6]
+    out = {"nose_tip": prof[0], "upper_lip": prof[ul], "lower_lip": prof[ll], "chin": prof[ch]}
+    # Subnasale: the deepest point behind the chord from the nose tip to the upper lip (the fixtures' definition).
+    seg = np.arange(0, ul + 1)
+    seg = seg[np.isfinite(prof[seg, 1])]
+    a, b = prof[0, 1:], prof[ul, 1:]
+    chord = (b - a) / max(float(np.linalg.norm(b - a)), 1e-12)
+    rel = prof[seg][:, 1:] - a
+    depth = (rel[:, 0] * chord[1] - rel[:, 1] * chord[0]) * np.sign(chord[1])
+    out["subnasale"] = prof[seg[int(np.argmax(depth))]] if len(seg) else prof[sn]
+    return out
+
+
+def _symmetrise(points, R, origin):
+    """Each _L/_R pair replaced by the mean of one and the mirror image of the other across the mirror plane (frame
+    x = 0): the pair becomes symmetric, halving an error that is not."""
+    out = dict(points)
+    for k in points:
+        if k.endswith("_L") and k[:-2] + "_R" in points:
+            a = _to_frame(R, origin, points[k])
+            b = _to_frame(R, origin, points[k[:-2] + "_R"])
+            mid = 0.5 * (a + b * [-1.0, 1.0, 1.0])
+            out[k] = _from_frame(R, origin, mid)
+            out[k[:-2] + "_R"] = _from_frame(R, origin, mid * [-1.0, 1.0, 1.0])
     return out
 
 
 def find_landmarks(skin: TriMesh, generic: TriMesh, generic_landmarks: Mapping[str, npt.ArrayLike], *,
-                   refine: bool = True, stiffness: tuple[float, ...] = STIFFNESS) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+                   stiffness: Sequence[float] = STIFFNESS, face_only: bool = False,
+                   symmetric: bool = True) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     """Landmarks on a skin mesh found automatically (module docstring).
 
     skin: the scanned skin, TriMesh, metres, head frame (+Z up, -Y forward, +X the subject's left; a small tilt or
     turn is found by the mirror-plane search). generic: the generic head's skin (Head.skin of
     core.anatomy.generic_head.shared_generic_head()), metres. generic_landmarks: its landmarks, name -> (3,) metres
-    (Head.landmark_positions()). stiffness: the registration's schedule. refine: re-find the midline landmarks on the skin's profile (step 4).
+    (Head.landmark_positions()). stiffness: the registration's schedule (generic_to_scan.STIFFNESS). face_only:
+    closest-point data terms only on the generic's face (face_region), the rest following by stiffness.
+    symmetric: make each _L/_R pair mirror-symmetric across the mirror plane.
     Returns (name -> (3,) float64 metres on the skin surface, report): report has frame (detect_head_frame's rotation,
-    confidence, doubts), icp_rms_mm, registration (generic_to_scan's report: face_rms_mm, ...), refined (names
-    moved by step 4 and how far, mm), seconds.
+    confidence, doubts), icp_rms_mm (the chosen similarity's), similarity (4, 4), starts (per starting size: scale,
+    icp_rms_mm, back_rms_mm), registration (generic_to_scan's report without its steps: face_rms_mm, ...),
+    midline_from_profile (the names step 3 found), seconds.
     Raises MimeticError for an empty or non-finite mesh, or a mesh whose head frame cannot be found (not a head).
     """
     t0 = time.perf_counter()
@@ -171,32 +206,53 @@ def find_landmarks(skin: TriMesh, generic: TriMesh, generic_landmarks: Mapping[s
     gl = {k: np.asarray(p, float).reshape(3) for k, p in generic_landmarks.items()}
     if "nose_tip" not in gl:
         raise MimeticError("automatic landmarks: the generic head has no nose_tip landmark")
-    # Start: the generic's head frame onto the skin's frame, nose tips together, the generic's size.
-    S = np.eye(4)
-    S[:3, :3] = R.T
-    S[:3, 3] = tip - R.T @ gl["nose_tip"]
     gv = np.asarray(generic.vertices, float)
+    gf = np.asarray(generic.faces, np.int64)
     on_face = face_region(gv, gl)
-    gn = vertex_normals(gv, np.asarray(generic.faces, np.int64))
+    gn = vertex_normals(gv, gf)
     skin_normals = face_normals(v, np.asarray(skin.faces, np.int64))
-    S, icp_rms = _similarity_icp(gv[on_face], gn[on_face], skin, bvh, skin_normals, S)
-    reg = register_generic(generic, skin, gl, None, initial=S, scan_bvh=bvh, stiffness=stiffness)
-    carried = reg.landmarks
-    found = dict(carried)
-    refined: dict[str, float] = {}
-    if refine and all(k in carried for k in MIDLINE):
-        c_local = {k: _to_frame(R, origin, carried[k]) for k in MIDLINE}
-        for k, q in _refine_midline(skin, bvh, R, origin, c_local).items():
-            p = _from_frame(R, origin, q)
-            refined[k] = float(np.linalg.norm(p - carried[k]) * 1000)
-            found[k] = p
+    rng = np.random.default_rng(0)
+    sub = v if len(v) <= SCORE_POINTS else v[rng.choice(len(v), SCORE_POINTS, replace=False)]
+    # Start: the generic's head frame onto the skin's frame, nose tips together, at several sizes; ICP alone drifts
+    # toward a size that fits inside the surface, so each result is scored both ways (the template's face to the
+    # skin, and the skin inside the mapped face box back to the template) and the best kept.
+    tried = []
+    for s0 in START_SCALES:
+        S0 = np.eye(4)
+        S0[:3, :3] = s0 * R.T
+        S0[:3, 3] = tip - s0 * R.T @ gl["nose_tip"]
+        S1, rms = _similarity_icp(gv[on_face], gn[on_face], skin, bvh, skin_normals, S0)
+        mapped = {k: S1[:3, :3] @ p + S1[:3, 3] for k, p in gl.items()}
+        box = face_region(sub, mapped)
+        back = float("inf")
+        if box.any():
+            _, d, _ = closest_points(gv @ S1[:3, :3].T + S1[:3, 3], gf, sub[box])
+            d = np.sort(d)[:max(1, int(ICP_KEEP * len(d)))]
+            back = float(np.sqrt(np.mean(d ** 2)) * 1000)
+        tried.append((rms + back, float(s0), S1, rms, back))
+    best = min(tried, key=lambda x: x[0])
+    S, icp_rms = best[2], best[3]
+    # The midline from the skin's own profile; it anchors the registration (the generic landmarks alone slide).
+    scale = float(np.cbrt(np.linalg.det(S[:3, :3])))
+    tip_local = _to_frame(R, origin, tip)
+    midline = {k: _from_frame(R, origin, q)
+               for k, q in _midline_landmarks(skin, bvh, R, origin, tip_local, PROFILE_REACH_M * scale).items()}
+    if not midline:
+        midline = {"nose_tip": tip}
+    reg = register_generic(generic, skin, gl, midline, initial=S, scan_bvh=bvh, stiffness=stiffness,
+                           data_mask=face_region(gv, gl) if face_only else None)
+    found = dict(reg.landmarks)
+    found.update(midline)
+    if symmetric:
+        found = _symmetrise(found, R, origin)
     names = sorted(found)
     q, _, _ = closest_points(v, skin.faces, np.array([found[k] for k in names]), bvh=bvh)
     out = {k: q[i].copy() for i, k in enumerate(names)}
     report = {"frame": {"rotation": R.tolist(), "confidence": guess.confidence, "doubts": guess.doubts},
               "icp_rms_mm": icp_rms, "similarity": S.tolist(),
+              "starts": [{"scale": t[1], "icp_rms_mm": t[3], "back_rms_mm": t[4]} for t in tried],
               "registration": {k: val for k, val in reg.report.items() if k != "steps"},
-              "refined_mm": refined, "seconds": time.perf_counter() - t0}
+              "midline_from_profile": sorted(midline), "seconds": time.perf_counter() - t0}
     return out, report
 
 

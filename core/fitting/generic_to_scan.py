@@ -385,7 +385,8 @@ def register_generic(generic: TriMesh, scan: TriMesh, generic_landmarks: Mapping
                      scan_landmarks: Mapping[str, npt.ArrayLike] | None = None, *,
                      landmark_weights: Mapping[str, float] | None = None, initial: np.ndarray | None = None,
                      initial_mode: str = "affine", stiffness: Sequence[float] = STIFFNESS,
-                     scan_bvh: TriangleBvh | None = None, measure: TriMesh | None = None) -> Registration:
+                     scan_bvh: TriangleBvh | None = None, measure: TriMesh | None = None,
+                     data_mask: np.ndarray | None = None) -> Registration:
     """Fit the generic skin to a scan: landmark map, then optimal-step non-rigid ICP (module docstring).
 
     generic: the generic head's skin, TriMesh, metres, head frame. scan: the scanned skin, TriMesh, metres, same
@@ -395,7 +396,8 @@ def register_generic(generic: TriMesh, scan: TriMesh, generic_landmarks: Mapping
     estimated landmarks). initial: optional (4, 4) map of the generic onto the scan (then scan_landmarks may be
     None or partial). initial_mode: "affine" or "similarity". stiffness: the alpha schedule. scan_bvh: optional BVH
     of scan. measure: optional mesh to measure the distance against (e.g. the full scan when `scan` is a decimated
-    copy; default scan).
+    copy; default scan). data_mask: optional (n,) bool, the generic vertices that get closest-point data terms
+    (default all but the openings' rims; the rims never get one); the others follow through the stiffness.
     Returns a Registration; report: initial (the landmark fit), steps (per stiffness: alpha, inner steps, CG
     iterations, worst CG residual, correspondences used and rejected), seconds, and the measures of
     registration_report (face_rms_mm, face_max_mm, ..., inverted_triangles, min-angle statistics).
@@ -428,9 +430,7 @@ def register_generic(generic: TriMesh, scan: TriMesh, generic_landmarks: Mapping
     edges, _ = edges_with_counts(f)
     edges = edges.astype(np.int64)
     both = np.concatenate([edges, edges[:, ::-1]])
-    order = np.lexsort((both[:, 1], both[:, 0]))
-    both = both[order]
-    edge_of = np.concatenate([np.arange(len(edges)), np.arange(len(edges))])[order]
+    both = both[np.lexsort((both[:, 1], both[:, 0]))]
     start = np.searchsorted(both[:, 0], np.arange(n + 1)).astype(np.int64)
     # Landmark terms: generic landmarks bound to the template's faces, paired with the scan's.
     bound = bind_points(TriMesh(v0, f, "template"), {k: _apply(A, np.asarray(generic_landmarks[k], float)[None])[0]
@@ -442,9 +442,14 @@ def register_generic(generic: TriMesh, scan: TriMesh, generic_landmarks: Mapping
     lm_coeff = np.ascontiguousarray(lm_coeff * np.sqrt(lw)[:, None, None])
     lm_target = np.array([(np.asarray(scan_landmarks[k], float) - centre) / scale for k in names]).reshape(-1, 3)
     lm_target = lm_target * np.sqrt(lw)[:, None]
-    sys_ = _System(start, np.ascontiguousarray(both[:, 1]), np.ones(len(both)), vh, lm_vertices, lm_coeff, np.array([1.0, 1.0, 1.0, GAMMA ** 2]))
+    sys_ = _System(start, np.ascontiguousarray(both[:, 1]), np.ones(len(both)), vh, lm_vertices, lm_coeff,
+                   np.array([1.0, 1.0, 1.0, GAMMA ** 2]))
     # The openings' rims (every boundary loop of the generic skin) carry no data term.
     data_ok = np.ones(n, bool)
+    if data_mask is not None:
+        data_ok = np.asarray(data_mask, bool).reshape(-1).copy()
+        if data_ok.shape != (n,):
+            raise MimeticError(f"generic-to-scan registration: data_mask must be {n} booleans, got {data_ok.shape}")
     loops = boundary_loops(f)
     for loop in loops:
         data_ok[loop] = False
@@ -509,7 +514,7 @@ def register_generic(generic: TriMesh, scan: TriMesh, generic_landmarks: Mapping
                               "repair_rounds": repairs, "stiffened_edges": int((sys_.ew > 1).sum() // 2),
                               "landmark_terms": names, "openings": [int(len(x)) for x in loops]}
     report.update(registration_report(mesh, measure if measure is not None else scan,
-                                      TriMesh(v0, f, "initial"), generic, scan_landmarks or landmarks))
+                                      TriMesh(v0, f, "initial"), generic, {**landmarks, **scan_landmarks}))
     if names:
         err = {k: float(np.linalg.norm(landmarks[k] - np.asarray(scan_landmarks[k], float)) * 1000) for k in names}
         report["landmark_error_mm"] = err
