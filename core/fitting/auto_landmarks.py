@@ -12,15 +12,19 @@
    (the fixtures' and the generic head's definitions: most anterior points of the lips above / below the stomion and
    of the chin below the fold); subnasale is then the deepest point behind the chord from the nose tip to the upper
    lip.
-4. The generic skin registered onto the skin (core.fitting.generic_to_scan, optimal-step non-rigid ICP) from the
-   similarity, with those midline points as landmark terms; the generic head's other landmarks (eye and lip corners,
-   gonion, tragus...), bound to its faces, ride along. Each _L/_R pair is then made mirror-symmetric across the
-   mirror plane.
+4. The eye corners from the face's relief (the depth along the view direction on a 0.5 mm grid, minus its Gaussian
+   blur: positive in hollows, the "relief map of local convexity" the fixtures were picked on): the inner corner
+   (medial canthus) is the deepest hollow of the upper face on each side of the mirror plane, between the nose bridge
+   and the eyeball; the outer corner the deepest hollow of a finer relief lateral to it near its height (the pointed
+   end of the fissure).
+5. The generic skin registered onto the skin (core.fitting.generic_to_scan, optimal-step non-rigid ICP) from the
+   similarity, with the points of steps 3-4 as landmark terms; the generic head's other landmarks (lip corners,
+   gonion, tragus, ...), bound to its faces, ride along. Optionally each _L/_R pair is made mirror-symmetric.
 Every landmark ends on the skin surface (its closest point). Positions are metres in the skin's frame.
 
-Measured (tests/benchmarks/register.py): the midline landmarks fall within 5 mm of the hand-picked ones on both shared
-scans; the eye corners (10-25 mm) and the lateral points do not yet meet the issue's 10 mm: nothing in step 4 finds
-the eyes themselves, so they land where the generic head's proportions put them.
+Measured against the hand-picked fixtures (tests/benchmarks/register.py): per-landmark median ~4 mm on both shared
+scans; eye corners, midline and lip corners within ~6 mm; gonion and tragus are where the generic head's proportions
+put them (on Lee Perry-Smith its fixture gonion and tragus are defined ~20-30 mm away from the generic's).
 """
 
 import time
@@ -54,6 +58,25 @@ PROFILE_STEP_M = 0.0005
 PROFILE_SMOOTH_M = 0.001
 PROFILE_HYSTERESIS_M = 0.0005
 PROFILE_REACH_M = 0.11
+# Inner eye corners: the deepest pit of the relief (the depth along the view minus its Gaussian blur of
+# EYE_RELIEF_SIGMA_M) on a EYE_GRID_M grid, per side within EYE_X_RANGE_M of the mirror plane and EYE_Z_RANGE_M above
+# the nose tip (generic-head distances times the similarity's scale): the medial canthus sits in the deepest hollow of
+# the face, between the nose bridge and the eyeball.
+EYE_GRID_M = 0.0005
+EYE_RELIEF_SIGMA_M = 0.006
+EYE_X_RANGE_M = (0.012, 0.040)
+EYE_Z_RANGE_M = (0.015, 0.060)
+# Outer corners: the deepest pit of the relief at EYE_FINE_SIGMA_M, EYE_OUTER_OFFSET_M lateral of the inner corner and
+# within EYE_OUTER_DZ_M of its height (generic-head distances times the scale).
+EYE_FINE_SIGMA_M = 0.003
+EYE_OUTER_OFFSET_M = (0.025, 0.045)
+EYE_OUTER_DZ_M = 0.0125
+# Deeper than this behind the nose tip (times the scale) is not the face (the generic's eye corners are 35 mm behind).
+EYE_MAX_DEPTH_M = 0.055
+EYE_FILL_ROUNDS = 30
+EYE_MAP_HALF_WIDTH_M = 0.08
+EYE_MAP_BELOW_M = 0.01
+EYE_MAP_ABOVE_M = 0.09
 # The confidence of detect_head_frame below which the frame is not trusted.
 MIN_FRAME_CONFIDENCE = 0.2
 
@@ -150,6 +173,63 @@ def _midline_landmarks(skin, bvh, R, origin, tip_local, reach):
     return out
 
 
+def _blur(a, sigma_cells):
+    """Separable Gaussian blur of a 2-D array (edges extended), sigma in cells."""
+    k = max(1, int(3 * sigma_cells))
+    g = np.exp(-0.5 * (np.arange(-k, k + 1) / sigma_cells) ** 2)
+    g /= g.sum()
+    rows = np.stack([np.convolve(np.pad(r, k, mode="edge"), g, mode="valid") for r in a])
+    return np.stack([np.convolve(np.pad(c, k, mode="edge"), g, mode="valid") for c in rows.T]).T
+
+
+def _inner_eye_corners(skin, bvh, R, origin, tip_local, scale):
+    """The inner eye corners as the deepest pits of the face's relief (module docstring, step 4), frame
+    coordinates: name -> (3,)."""
+    step = EYE_GRID_M
+    xs = np.arange(-EYE_MAP_HALF_WIDTH_M * scale, EYE_MAP_HALF_WIDTH_M * scale + step / 2, step)
+    zs = np.arange(tip_local[2] - EYE_MAP_BELOW_M * scale, tip_local[2] + EYE_MAP_ABOVE_M * scale + step / 2, step)
+    X, Z = np.meshgrid(xs, zs)
+    origins = np.stack([X.ravel(), np.full(X.size, -1.0), Z.ravel()], axis=1)
+    dirs = np.tile([0.0, 1.0, 0.0], (X.size, 1))
+    t, _ = ray_hits(skin.vertices, skin.faces, _from_frame(R, origin, origins), dirs @ R, bvh=bvh)
+    if not np.isfinite(t).any():
+        return {}
+    Y = (t - 1.0).reshape(X.shape)                 # the surface's y
+    # A ray through an opening (the eye holes of a mesh with openings) or past the face: no surface to judge; it
+    # is filled for the blur and never chosen.
+    limit = tip_local[1] + EYE_MAX_DEPTH_M * scale
+    through = ~np.isfinite(Y) | (Y > limit)
+    if through.all():
+        return {}
+    # Filled like a membrane spanning the opening (repeated local averaging with the surface held): the opening
+    # then reads as neither hollow nor bump.
+    Y[through] = float(np.median(Y[~through]))
+    for _ in range(EYE_FILL_ROUNDS):
+        Y[through] = _blur(Y, 2.0)[through]
+    relief = Y - _blur(Y, EYE_RELIEF_SIGMA_M / step)
+    fine = Y - _blur(Y, EYE_FINE_SIGMA_M / step)
+    out = {}
+    for side, sign in (("L", 1.0), ("R", -1.0)):
+        lateral = sign * X
+        window = ((lateral > EYE_X_RANGE_M[0] * scale) & (lateral < EYE_X_RANGE_M[1] * scale)
+                  & (Z > tip_local[2] + EYE_Z_RANGE_M[0] * scale) & (Z < tip_local[2] + EYE_Z_RANGE_M[1] * scale))
+        # Rays through the window's surface: an eye opening (a mesh with eye holes, like the generic head); its
+        # corners are the opening's ends, which the registration matches with the template's own opening.
+        if (window & through).any() or not window.any():
+            continue
+        i = int(np.argmax(np.where(window, relief, -np.inf)))
+        out[f"eye_inner_{side}"] = inner = np.array([X.ravel()[i], Y.ravel()[i], Z.ravel()[i]])
+        # The outer corner: the deepest pit of a finer relief lateral to the inner one, near its height (the
+        # fissure's pointed lateral end).
+        window = ((sign * (X - inner[0]) > EYE_OUTER_OFFSET_M[0] * scale)
+                  & (sign * (X - inner[0]) < EYE_OUTER_OFFSET_M[1] * scale)
+                  & (np.abs(Z - inner[2]) < EYE_OUTER_DZ_M * scale) & ~through)
+        if window.any():
+            i = int(np.argmax(np.where(window, fine, -np.inf)))
+            out[f"eye_outer_{side}"] = np.array([X.ravel()[i], Y.ravel()[i], Z.ravel()[i]])
+    return out
+
+
 def _symmetrise(points, R, origin):
     """Each _L/_R pair replaced by the mean of one and the mirror image of the other across the mirror plane (frame
     x = 0): the pair becomes symmetric, halving an error that is not."""
@@ -166,7 +246,7 @@ def _symmetrise(points, R, origin):
 
 def find_landmarks(skin: TriMesh, generic: TriMesh, generic_landmarks: Mapping[str, npt.ArrayLike], *,
                    stiffness: Sequence[float] = STIFFNESS, face_only: bool = False,
-                   symmetric: bool = True) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+                   symmetric: bool = False, eyes: bool = True) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     """Landmarks on a skin mesh found automatically (module docstring).
 
     skin: the scanned skin, TriMesh, metres, head frame (+Z up, -Y forward, +X the subject's left; a small tilt or
@@ -239,6 +319,9 @@ def find_landmarks(skin: TriMesh, generic: TriMesh, generic_landmarks: Mapping[s
                for k, q in _midline_landmarks(skin, bvh, R, origin, tip_local, PROFILE_REACH_M * scale).items()}
     if not midline:
         midline = {"nose_tip": tip}
+    if eyes:
+        midline.update({k: _from_frame(R, origin, q)
+                        for k, q in _inner_eye_corners(skin, bvh, R, origin, tip_local, scale).items()})
     reg = register_generic(generic, skin, gl, midline, initial=S, scan_bvh=bvh, stiffness=stiffness,
                            data_mask=face_region(gv, gl) if face_only else None)
     found = dict(reg.landmarks)

@@ -39,6 +39,7 @@ from ..geometry.proximity import TriangleBvh, build_bvh, closest_points
 from ..geometry.surface_error import distance_to_surface, sample_surface
 from ..jit import LazyKernels
 from .affine import fit_affine, fit_similarity
+from .head_on_scan import bind_to_surface
 
 # Stiffness schedule (Amberg et al. Algorithm 1: alpha_i decreasing), in the normalised coordinates; the last value
 # lets the template follow the scan's lips and nose while the edges' stiffness still keeps the triangles' shapes.
@@ -89,45 +90,8 @@ class Registration(NamedTuple):
     report: dict[str, Any]
 
 
-class SurfacePoint(NamedTuple):
-    """A point bound to a mesh: face (int) and barycentric (3,) float64 coordinates on it."""
-
-    face: int
-    barycentric: np.ndarray
-
-
 def _apply(A, p):
     return p @ A[:3, :3].T + A[:3, 3]
-
-
-def _barycentric(tri, p):
-    """Barycentric coordinates (3,) of p's projection onto the triangle tri (3, 3)."""
-    a, b, c = tri
-    e0, e1, d = b - a, c - a, p - a
-    d00, d01, d11 = e0 @ e0, e0 @ e1, e1 @ e1
-    d20, d21 = d @ e0, d @ e1
-    den = d00 * d11 - d01 * d01
-    if not den > 0:
-        return np.array([1.0, 0.0, 0.0])
-    v = (d11 * d20 - d01 * d21) / den
-    w = (d00 * d21 - d01 * d20) / den
-    return np.array([1.0 - v - w, v, w])
-
-
-def bind_points(mesh: TriMesh, points: Mapping[str, npt.ArrayLike]) -> dict[str, SurfacePoint]:
-    """Each point (3,) metres bound to its closest point on mesh: name -> SurfacePoint (face, barycentric)."""
-    names = sorted(points)
-    if not names:
-        return {}
-    p = np.array([np.asarray(points[k], float).reshape(3) for k in names])
-    _, _, fidx = closest_points(mesh.vertices, mesh.faces, p)
-    return {k: SurfacePoint(int(fi), _barycentric(mesh.vertices[mesh.faces[fi]], q))
-            for k, fi, q in zip(names, fidx, p)}
-
-
-def surface_positions(mesh: TriMesh, bound: Mapping[str, SurfacePoint]) -> dict[str, np.ndarray]:
-    """Positions (3,) metres of bound points on (possibly moved) vertices of the same faces."""
-    return {k: b.barycentric @ mesh.vertices[mesh.faces[b.face]] for k, b in bound.items()}
 
 
 def face_region(points: np.ndarray, landmarks: Mapping[str, npt.ArrayLike]) -> np.ndarray:
@@ -433,12 +397,13 @@ def register_generic(generic: TriMesh, scan: TriMesh, generic_landmarks: Mapping
     both = both[np.lexsort((both[:, 1], both[:, 0]))]
     start = np.searchsorted(both[:, 0], np.arange(n + 1)).astype(np.int64)
     # Landmark terms: generic landmarks bound to the template's faces, paired with the scan's.
-    bound = bind_points(TriMesh(v0, f, "template"), {k: _apply(A, np.asarray(generic_landmarks[k], float)[None])[0]
-                                                     for k in generic_landmarks if k in scan_landmarks})
+    bound, _ = bind_to_surface(TriMesh(v0, f, "template"),
+                               {k: _apply(A, np.asarray(generic_landmarks[k], float)[None])[0]
+                                for k in generic_landmarks if k in scan_landmarks})
     names = sorted(bound)
     lw = np.array([float((landmark_weights or {}).get(k, 1.0)) for k in names])
     lm_vertices = np.array([f[bound[k].face] for k in names], np.int64).reshape(-1, 3)
-    lm_coeff = np.array([bound[k].barycentric[:, None] * vh[f[bound[k].face]] for k in names]).reshape(-1, 3, 4)
+    lm_coeff = np.array([bound[k].bary[:, None] * vh[f[bound[k].face]] for k in names]).reshape(-1, 3, 4)
     lm_coeff = np.ascontiguousarray(lm_coeff * np.sqrt(lw)[:, None, None])
     lm_target = np.array([(np.asarray(scan_landmarks[k], float) - centre) / scale for k in names]).reshape(-1, 3)
     lm_target = lm_target * np.sqrt(lw)[:, None]
@@ -507,8 +472,9 @@ def register_generic(generic: TriMesh, scan: TriMesh, generic_landmarks: Mapping
         X, v = stage(stiffness[-1], beta, X, v)
         repairs += 1
     mesh = TriMesh(v, f, f"{generic.name} on {scan.name}")
-    template_bound = bind_points(generic, generic_landmarks)
-    landmarks = surface_positions(mesh, template_bound)
+    template_bound, _ = bind_to_surface(generic, {k: np.asarray(p, float).reshape(3)
+                                                  for k, p in generic_landmarks.items()})
+    landmarks = {k: b.position(mesh) for k, b in template_bound.items()}
     seconds = time.perf_counter() - t0
     report: dict[str, Any] = {"initial": init_report, "steps": steps, "register_seconds": seconds,
                               "repair_rounds": repairs, "stiffened_edges": int((sys_.ew > 1).sum() // 2),
