@@ -21,6 +21,14 @@ The generic head's openings (the mouth slit, the eye openings, the neck cut: its
 at all: their rim vertices follow their neighbours through the stiffness, so a scan whose eyes or mouth are closed
 surfaces (a sculpture) cannot drag the rim across the closed surface and seal the opening.
 
+A last guard (not in Amberg et al.): where a triangle turned over or collapsed to a sliver at the softest stiffness
+(a landmark pulling one face, a rim folding under), the last stage is rerun with the edges around it stiffer, until
+none is left (REPAIR_ROUNDS at most).
+
+Measured (tests/benchmarks/register.py, the fixture landmarks): over the face, Igea 0.67 mm RMS / 4.0 mm max, Lee
+Perry-Smith 1.22 mm RMS / 6.3 mm max (one patch beside each mouth corner, where its lips run into the mouth bag),
+no inverted triangle, the 5th-percentile minimum angle as good as the generic mesh's.
+
 Units: metres throughout (the solve runs in coordinates centred on the template and divided by its RMS radius, so
 the stiffness weights do not depend on the head's size); reports give millimetres.
 """
@@ -252,8 +260,8 @@ def _lm_adjoint(sys_, R, n):
 
 def _preconditioner(sys_, alpha2, w2, beta2):
     """Inverse of the 4 x 4 diagonal blocks of A^T A (block Jacobi), (n, 4, 4)."""
-    degree = np.add.reduceat(sys_.ew, sys_.start[:-1]) if len(sys_.ew) else np.zeros(len(sys_.vh))
-    degree = np.where(np.diff(sys_.start) > 0, degree, 0.0)
+    n = len(sys_.vh)
+    degree = np.bincount(np.repeat(np.arange(n), np.diff(sys_.start)), weights=sys_.ew, minlength=n)
     blocks = alpha2 * degree[:, None, None] * np.diag(sys_.g2)[None]
     blocks = blocks + w2[:, None, None] * np.einsum("nr,ns->nrs", sys_.vh, sys_.vh)
     if beta2 > 0 and len(sys_.lm_vertices):
@@ -362,9 +370,12 @@ def register_generic(generic: TriMesh, scan: TriMesh, generic_landmarks: Mapping
     of scan. measure: optional mesh to measure the distance against (e.g. the full scan when `scan` is a decimated
     copy; default scan). data_mask: optional (n,) bool, the generic vertices that get closest-point data terms
     (default all but the openings' rims; the rims never get one); the others follow through the stiffness.
-    Returns a Registration; report: initial (the landmark fit), steps (per stiffness: alpha, inner steps, CG
-    iterations, worst CG residual, correspondences used and rejected), seconds, and the measures of
-    registration_report (face_rms_mm, face_max_mm, ..., inverted_triangles, min-angle statistics).
+    Returns a Registration; report: initial (the landmark fit), steps (per stiffness: alpha, beta, inner steps, CG
+    iterations, worst CG residual, correspondences used and rejected by normal / scan_boundary / far),
+    repair_rounds and stiffened_edges (the guard against turned triangles), landmark_terms, openings (rim lengths
+    in vertices), landmark_error_mm (each landmark term's carried position to the scan's), register_seconds,
+    seconds, and the measures of registration_report (face_rms_mm, face_max_mm, ..., inverted_triangles,
+    min-angle statistics).
     Raises MimeticError for an empty or non-finite mesh, too few shared landmarks, or a non-finite result.
     """
     t0 = time.perf_counter()
