@@ -73,7 +73,7 @@ def main(args):
         err = landmark_errors(found, lm)
         sure = {k: e for k, e in err.items() if k not in estimated}
         entry["auto"] = {"errors_mm": err, "seconds": seconds, "icp_rms_mm": auto["icp_rms_mm"],
-                         "refined_mm": auto["refined_mm"], "starts": auto["starts"]}
+                         "from_geometry": auto["midline_from_profile"], "starts": auto["starts"]}
         for k in sorted(err):
             lm_rows.append({"scan": name, "landmark": k, "error_mm": err[k], "estimated": k in estimated})
         med = float(np.median(list(sure.values())))
