@@ -5,7 +5,7 @@ the residual of each.
 The scan is a mesh file (PLY, OBJ, STL, glTF: read with core.io.scan; its axes found from the mesh and the landmarks
 unless given) or a .blend holding one scan mesh object (landmarks stored on it, or a JSON file in its local
 coordinates; the fit is addon.skull_fit.fit_skull_on_scan, and the head is added to that file's scene). Landmarks
-"auto" come from core.fitting.auto_landmarks.find_landmarks when that module is installed.
+"auto" come from core.fitting.auto_landmarks.find_landmarks.
 """
 
 import os
@@ -17,21 +17,13 @@ from ...core.errors import MimeticError
 
 
 def auto_landmarks(skin):
-    """name -> (3,) metres, head frame, found on `skin` (TriMesh, head frame) by core.fitting.auto_landmarks, or
-    MimeticError when automatic landmarks are not available in this version."""
-    import importlib
+    """name -> (3,) metres, head frame, found on `skin` (TriMesh, head frame) by core.fitting.auto_landmarks
+    (the generic head registered onto the scan carries its landmarks there; no clicks)."""
+    from ...core.anatomy.generic_head import shared_generic_head
+    from ...core.fitting.auto_landmarks import find_landmarks
 
-    from ...core import fitting
-
-    name = f"{fitting.__name__}.auto_landmarks"
-    try:
-        module = importlib.import_module(name)
-    except ModuleNotFoundError as e:
-        if e.name != name:
-            raise
-        raise MimeticError("--landmarks auto: automatic landmarks are not available yet in this version — give a "
-                           "landmark JSON file (pick them in Blender: Landmarks panel, then Export)") from None
-    found = module.find_landmarks(skin)
+    generic = shared_generic_head()
+    found, _ = find_landmarks(skin, generic.skin, generic.landmark_positions())
     return {k: np.asarray(p, float) for k, p in dict(found).items()}
 
 

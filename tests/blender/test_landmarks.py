@@ -3,7 +3,6 @@ the mirror against the exact reflection, JSON import and export round trips, Fit
 Transform undoable and leaving the scene unchanged on bad input, and `mimetic fit` on the Lee Perry-Smith scan."""
 
 import json
-import os
 
 import numpy as np
 import pytest
@@ -397,10 +396,22 @@ def test_cli_fit_bad_input(shared_data, tmp_path):
     assert "axes contradict the landmarks" in line and "up is +y and forward +z" in line
     line = one_error_line(mimetic("fit", str(scan), "--out", str(tmp_path / "x.blend")), 2)
     assert "--landmarks" in line
-    if not os.path.exists(ROOT / "core" / "fitting" / "auto_landmarks.py"):
-        line = one_error_line(mimetic("fit", str(scan), "--landmarks", "auto", "--out", str(tmp_path / "x.blend")),
-                              1)
-        assert "not available yet" in line
+
+
+def test_cli_fit_with_automatic_landmarks(shared_data, tmp_path):
+    # No clicks: the landmarks found on the scan (core.fitting.auto_landmarks) land near the hand-picked fixture,
+    # in the file's own coordinates (mm, +y up, +z forward), and the fit is written.
+    scan = shared_data / "heads" / "leeperrysmith_mm.ply"
+    out, rep = tmp_path / "auto.blend", tmp_path / "auto.json"
+    result = mimetic("fit", str(scan), "--landmarks", "auto", "--units", "mm", "--up", "+y", "--forward", "+z",
+                     "--out", str(out), "--json", str(rep))
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert out.exists()
+    found = json.loads(rep.read_text())["landmarks"]
+    picked = json.loads((LANDMARKS / "leeperrysmith_mm.json").read_text())["landmarks"]
+    face = [k for k in picked if not k.startswith(("gonion", "tragus"))]
+    err = [float(np.linalg.norm(np.subtract(found[k], picked[k]))) for k in face]
+    assert np.median(err) <= 5.0 and max(err) <= 10.0, dict(zip(face, np.round(err, 1)))
 
 
 def test_cli_fit_on_a_blend_uses_the_stored_landmarks(addon, generic_skin, tmp_path):
