@@ -75,7 +75,8 @@ def _scan_object(bpy, path, has_file):
 def run(args, out):
     """Fit, write `out` (.blend, checked writable by the caller). Returns the report (JSON-able with
     addon.skull_fit.jsonable): input_file, output_file, landmarks_source, units, landmarks (name -> [x, y, z], the
-    input's own coordinates and units), residuals_mm (name -> mm), rms_mm, max_mm, check, fit, seconds."""
+    input's own coordinates and units), residuals_mm (name -> mm), rms_mm, max_mm, check, fit, seconds, and with
+    --poses, poses (core.sim.pose.demo_pose_damage)."""
     import bpy
 
     from .. import skull_fit
@@ -85,7 +86,10 @@ def run(args, out):
     t0 = time.perf_counter()
     registered_here = _ensure_registered()
     try:
+        extra_poses = None
         if args.input.lower().endswith(".blend"):
+            if getattr(args, "poses", False):
+                raise MimeticError("--poses: only for a scan mesh file (a .blend's head: pose it in Blender)")
             bpy.ops.wm.open_mainfile(filepath=os.path.abspath(args.input))
             obj = _scan_object(bpy, args.input, bool(args.landmarks) and args.landmarks != "auto")
             landmarks = args.landmarks if args.landmarks != "auto" else _auto_on_object(bpy, obj, args.units)
@@ -101,6 +105,9 @@ def run(args, out):
             bpy.ops.wm.read_homefile(use_empty=True)
             skin = head_root_of(write_head(head, context=bpy.context))
             skull_fit.store_record(skin, record)
+            if getattr(args, "poses", False):
+                from ...core.sim.pose import demo_pose_damage
+                extra_poses = demo_pose_damage(head)
             units = scan_report["units"]
             coords = landmarks_in_file(picked, scan_report)
             extra = {"scan": scan_report}
@@ -116,9 +123,14 @@ def run(args, out):
               "residuals_mm": record["per_landmark_mm"], "rms_mm": record["rms_mm"], "max_mm": record["max_mm"],
               "skin": skin_name,
               "check": record["check"], "fit": record["fit"], **extra, "seconds": time.perf_counter() - t0}
+    if extra_poses is not None:
+        report["poses"] = extra_poses
     worst = max(record["per_landmark_mm"].items(), key=lambda kv: kv[1])
     print(f"mimetic: fit {args.input} -> {out}: {len(record['picked'])} landmarks, residual RMS "
           f"{record['rms_mm']:.2f} mm, max {record['max_mm']:.2f} mm ({worst[0]}), {report['seconds']:.1f} s")
+    if extra_poses is not None:
+        print("mimetic: demo poses, inverted / collapsed triangles: " + ", ".join(
+            f"{k} {v['inverted']}/{v['collapsed']}" for k, v in extra_poses.items()))
     return report
 
 

@@ -224,6 +224,9 @@ def build_parser():
                      help="a mesh file's up axis (auto: from the mesh and the landmarks)")
     fit.add_argument("--forward", choices=AXES, default="auto",
                      help="the direction a mesh file's face looks (auto: from the mesh and the landmarks)")
+    fit.add_argument("--poses", action="store_true",
+                     help="a mesh file: also pose the fitted head in the six demo poses and report each one's "
+                          "inverted and collapsed triangles (a few seconds per pose)")
     fit.set_defaults(func=run_fit)
     bench = sub.add_parser("bench", help="run a benchmark from a checkout's tests/benchmarks (prints tables)",
                            description="Run tests/benchmarks/NAME.py of a Mimetic checkout: it prints tables, and "

@@ -50,3 +50,28 @@ def mandible_transform(head: "Head", rotation: float, translation: float) -> np.
         return None
     return jaw_pose(head, rotation, translation).head["mandible"]
 
+
+
+def demo_pose_damage(head: "Head", engine: "Engine | None" = None) -> dict[str, dict[str, int | float]]:
+    """How the six demo poses (core.anatomy.expressions, the neutral rest left out) treat the skin's triangles:
+    per pose, core.geometry.mesh_quality.deformation_damage (inverted and collapsed triangles against rest) plus
+    seconds. The check of a fitted head (issue 12: no inverted triangle, none of the sound ones collapsed).
+    engine: optional, built on a JawDrive of the head's muscle drive when absent."""
+    import time
+
+    from ..anatomy.expressions import EXPRESSIONS
+    from ..geometry.mesh_quality import deformation_damage
+    from .engine import Engine
+    from .muscle_drive import build_drive
+
+    if engine is None:
+        engine = Engine(head, JawDrive(build_drive(head)))
+    out: dict[str, dict[str, int | float]] = {}
+    for ex in EXPRESSIONS:
+        if not ex.muscles and ex.jaw_rotation == 0.0 and ex.jaw_translation == 0.0:
+            continue
+        t = time.perf_counter()
+        x = solve(engine, head, dict(ex.muscles), ex.jaw_rotation, ex.jaw_translation)
+        out[ex.name] = {**deformation_damage(head.skin.vertices, x, head.skin.faces),
+                        "seconds": time.perf_counter() - t}
+    return out

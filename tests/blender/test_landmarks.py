@@ -404,10 +404,15 @@ def test_cli_fit_with_automatic_landmarks(shared_data, tmp_path):
     scan = shared_data / "heads" / "leeperrysmith_mm.ply"
     out, rep = tmp_path / "auto.blend", tmp_path / "auto.json"
     result = mimetic("fit", str(scan), "--landmarks", "auto", "--units", "mm", "--up", "+y", "--forward", "+z",
-                     "--out", str(out), "--json", str(rep))
+                     "--out", str(out), "--json", str(rep), "--poses")
     assert result.returncode == 0, result.stderr[-2000:]
     assert out.exists()
-    found = json.loads(rep.read_text())["landmarks"]
+    doc = json.loads(rep.read_text())
+    found = doc["landmarks"]
+    # --poses: the six demo poses' triangle damage, in the report and on the console.
+    assert set(doc["poses"]) == {"smile", "f", "i", "u", "jaw_open"}
+    assert all(isinstance(v["inverted"], int) and v["inverted"] >= 0 for v in doc["poses"].values())
+    assert "demo poses, inverted / collapsed triangles: smile" in result.stdout
     picked = json.loads((LANDMARKS / "leeperrysmith_mm.json").read_text())["landmarks"]
     face = [k for k in picked if not k.startswith(("gonion", "tragus"))]
     err = [float(np.linalg.norm(np.subtract(found[k], picked[k]))) for k in face]
