@@ -178,11 +178,12 @@ def live_residuals(skin):
     return residuals(current_skull_to_head(skin), record["picked"], record["reference"])
 
 
-def place_skull(skin, A):
+def place_skull(skin, A, layout=None):
     """Give the head of `skin` the skull placement A (4, 4, skull frame to head frame): the part meshes rewritten
     in place for A (vertices in their new rest frames), the rest frames in the parts' parent inverses, the eyes
-    moved and scaled, the cranium's transform back to rest, skull_to_head stored. Raises MimeticError for a
-    placement that mirrors or collapses."""
+    moved and scaled, the cranium's transform back to rest, skull_to_head stored. layout: optional core Head whose
+    parts, eye centres, TMJ and bone landmarks (skull frame) replace the head's own — a fit's refinement
+    (core.fitting.skull_refinement) moves them. Raises MimeticError for a placement that mirrors or collapses."""
     from ..core.anatomy import frames as part_frames
     from .scene import EYE_ROLE, PART_ROLE, _matrix, _present_parent, head_objects, read_head, rest_frames
 
@@ -192,6 +193,18 @@ def place_skull(skin, A):
         raise MimeticError(f"head '{skin.name}': the skull placement {'mirrors' if det < 0 else 'collapses'} "
                            f"(determinant {det:.3g}) — scale the skull by positive amounts only")
     head = read_head(skin)
+    if layout is not None:
+        head.parts = {k: m for k, m in layout.parts.items() if k in head.parts}
+        head.eye_centers = {k: np.asarray(c, float) for k, c in layout.eye_centers.items() if k in head.eye_centers}
+        head.tmj_origin = np.asarray(layout.tmj_origin, float)
+        p = skin.mimetic
+        p.tmj_origin = [float(x) for x in head.tmj_origin]
+        for item in p.eye_centers:
+            if item.name in head.eye_centers:
+                item.co = [float(x) for x in head.eye_centers[item.name]]
+        for item in p.bone_landmarks:
+            if item.name in layout.bone_landmarks:
+                item.co = [float(x) for x in layout.bone_landmarks[item.name]]
     objects = head_objects(skin)
     frames = rest_frames(A, head.tmj_origin, head.tmj_axis, head.eye_centers)
     local = {}
@@ -233,7 +246,7 @@ def refit_skull(skin):
     names = [k for k in (record or {}).get("picked", core_landmarks.PICK_ORDER) if k in points]
     picked = {k: points[k] for k in names}
     fitted, new = fit_head(TriMesh(head.skin.vertices, head.skin.faces, skin.name), picked, f"head '{skin.name}'")
-    place_skull(skin, fitted.skull_to_head)
+    place_skull(skin, fitted.skull_to_head, layout=fitted)
     for k in new["fit"].get("transferred", []):
         lm = fitted.landmarks.get(k)
         if lm is not None:

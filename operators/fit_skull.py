@@ -75,13 +75,24 @@ class MIMETIC_OT_refit_skull(_HeadOperator):
     bl_label = "Refit Skull"
     bl_options = {'REGISTER', 'UNDO'}
 
+    rebuild_muscles: BoolProperty(
+        name="Rebuild Muscles", default=True,
+        description="Adapt the head's muscles to the new skull and link the skin to them again (paper §4.3); "
+                    "hand edits of the muscles are replaced. Off: the muscles stay as they are")
+
     def run(self, context):
         from ..addon import skull_fit
+        from ..addon.muscles import muscle_objects
         from ..addon.scene import active_head
 
         skin = active_head(context)
         record = skull_fit.refit_skull(skin)
-        self.report({'INFO'}, f"'{skin.name}' refitted: {_summary(record)}")
+        rebuilt = ""
+        if self.rebuild_muscles and muscle_objects(skin):
+            from ..addon.muscle_fit import build_muscles
+            _, curves, _ = build_muscles(skin)
+            rebuilt = f"; {len(curves)} muscles adapted"
+        self.report({'INFO'}, f"'{skin.name}' refitted: {_summary(record)}{rebuilt}")
 
 
 class MIMETIC_OT_apply_skull_transform(_HeadOperator):

@@ -448,3 +448,40 @@ def test_cli_fit_on_a_blend_uses_the_stored_landmarks(addon, generic_skin, tmp_p
     got = read_blend(tmp_path / "out.blend", "result = [skin.name, 'scan' in bpy.data.objects, "
                                              "len(bpy.data.objects['scan'].mimetic.landmarks)]")
     assert got == [report["skin"], True, len(local)]
+
+
+def test_refit_carries_the_refinement_and_rebuilds_the_muscles(addon, generic_skin):
+    """The skin pressed in around the chin (a thinner chin than the skull expects), then Refit: the mandible ends
+    under the pressed skin (the refinement's warp reaches the Blender parts, not only the affine), and the muscles
+    are adapted to the new skin."""
+    from mimetic.addon.muscles import fibres_of, muscle_objects
+    from mimetic.addon.scene import read_head
+    from mimetic.core.geometry.mesh import vertex_normals
+    from mimetic.core.geometry.proximity import cap_boundary_loops, winding_numbers
+
+    bpy = addon
+    skin = generic_skin
+    assert bpy.ops.mimetic.build_muscles() == {'FINISHED'}
+    before = {o.mimetic.muscle.name: fibres_of(o) for o in muscle_objects(skin)}
+    head = read_head(skin)
+    v, f = head.skin.vertices.copy(), head.skin.faces.astype(np.int64)
+    chin = head.landmark_positions()["chin"]
+    push = 0.02 * np.clip(1 - np.linalg.norm(v - chin, axis=1) / 0.035, 0, 1) ** 2
+    v -= vertex_normals(v, f) * push[:, None]
+    M = np.linalg.inv(np.array(skin.matrix_world, float))
+    skin.data.vertices.foreach_set("co", (v @ M[:3, :3].T + M[:3, 3]).astype(np.float32).ravel())
+    skin.data.update()
+
+    def mandible_outside():
+        h = read_head(skin)
+        cv, cf = cap_boundary_loops(h.skin.vertices, h.skin.faces)
+        return int((winding_numbers(cv, cf, h.to_head(h.parts["mandible"].vertices)) <= 0.5).sum())
+
+    assert mandible_outside() >= 10
+    assert bpy.ops.mimetic.refit_skull('EXEC_DEFAULT', True) == {'FINISHED'}
+    assert mandible_outside() == 0
+    after = {o.mimetic.muscle.name: fibres_of(o) for o in muscle_objects(skin)}
+    assert set(after) == set(before)
+    moved = max(float(np.abs(np.concatenate(after[k]) - np.concatenate(before[k])).max()) for k in before
+                if len(np.concatenate(after[k])) == len(np.concatenate(before[k])))
+    assert moved > 1e-4                                      # re-adapted to the new skin and skull
