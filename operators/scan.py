@@ -151,6 +151,10 @@ class MIMETIC_OT_make_head_from_scan(_ScanOperator):
     triangles: IntProperty(name="Cage Triangles", default=3500, min=500, soft_max=20000)
     max_error_mm: FloatProperty(name="Cage Max Error", default=1.0, min=0.0, soft_max=5.0,
                                 description="One-sided distance bound from the scan to the cage (mm; 0: none)")
+    generic_cage: BoolProperty(name="Generic Mesh as Cage", default=False,
+                               description="Simulate the generic head's mesh registered onto the scan (clean, "
+                                           "symmetric, with its openings and landmarks) instead of the decimated "
+                                           "scan; the scan is still what you see")
     hide_original: BoolProperty(name="Hide Scan", default=True, description="Hide the original scan object")
 
     def run(self, context):
@@ -167,7 +171,8 @@ class MIMETIC_OT_make_head_from_scan(_ScanOperator):
                                + "; ".join(normalised["axes_doubts"]) + ") — set Up and Forward")
         settings = ScanSettings(clean=self.clean, denoise_mm=self.denoise_mm, openings=self.openings,
                                 eyes=self.eyes, decimate=self.decimate, triangles=self.triangles,
-                                max_error_mm=self.max_error_mm or None, lip_line=normalised.pop("lip_line"))
+                                max_error_mm=self.max_error_mm or None, lip_line=normalised.pop("lip_line"),
+                                generic_cage=self.generic_cage)
         prepared = prepare_scan(mesh, marks, settings)
         skin, fit = write_scan_head(context, prepared, marks, obj.name)
         place_like(skin, obj, context, prepared)

@@ -203,6 +203,9 @@ def build_parser():
     hfs.add_argument("--eyes", choices=("flatten", "remove", "keep"), default="flatten",
                      help="what happens to the scanned eyeballs (flatten)")
     hfs.add_argument("--no-cage", action="store_true", help="simulate the scan itself, not a decimated cage")
+    hfs.add_argument("--generic-mesh", action="store_true",
+                     help="the cage is the generic head's mesh registered onto the scan (clean, symmetric, with "
+                          "the generic's openings and landmarks), not the decimated scan; the scan is still shown")
     hfs.set_defaults(func=run_scan_step, step="head-from-scan")
     fit = sub.add_parser("fit", help="fit the skull to a scan by its landmarks; write a .blend and a JSON report",
                          description="Fit the generic skull, jaw, eyes, teeth and tongue to a scan by its landmarks "

@@ -33,7 +33,8 @@ def _settings(args):
         return ScanSettings(clean=True, largest_component=not args.all_parts, fill_holes_max_mm=args.fill_holes_mm,
                             denoise_mm=args.denoise_mm, openings=False, decimate=False)
     return ScanSettings(clean=not args.no_clean, openings=not args.no_openings, eyes=args.eyes,
-                        decimate=not args.no_cage, triangles=args.triangles, max_error_mm=args.max_error_mm or None)
+                        decimate=not args.no_cage, triangles=args.triangles, max_error_mm=args.max_error_mm or None,
+                        generic_cage=args.generic_mesh)
 
 
 def run(args, out):

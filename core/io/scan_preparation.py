@@ -28,6 +28,9 @@ FEATURE_LANDMARKS = ("eye_inner_L", "eye_outer_L", "eye_inner_R", "eye_outer_R",
                      "upper_lip", "lower_lip")
 FEATURE_RADIUS_M = 0.018
 FEATURE_GAIN = 8.0
+# A generic-mesh cage trusts the jaw-angle and ear landmarks less: they are hard to pick (hair, a soft jaw line) and
+# defined a little differently from scan to scan (as the register benchmark weighs them).
+GENERIC_CAGE_WEIGHTS = {f"{k}_{s}": 0.1 for k in ("gonion", "tragus") for s in "LR"}
 
 
 @dataclass
@@ -41,7 +44,9 @@ class ScanSettings:
     most `triangles` triangles, at most max_error_mm from the dense scan, edges at most max_edge_mm, min_angle_deg
     floor; feature_weights keeps more resolution near the eye and lip landmarks; symmetric makes the cage's
     triangulation mirror-symmetric across the plane x = symmetry_plane_x (metres, head frame; None: estimated from the
-    scan, core.geometry.symmetric_decimation.mirror_plane_x).
+    scan, core.geometry.symmetric_decimation.mirror_plane_x). generic_cage: the cage is the generic head's own skin
+    registered onto the scan (core.fitting.generic_to_scan, paper §6: a clean, symmetric mesh with the generic's
+    openings, landmarks and muscles) instead of the decimated scan; needs the scan's landmarks.
     """
 
     clean: bool = True
@@ -59,6 +64,7 @@ class ScanSettings:
     symmetric: bool = False
     symmetry_plane_x: float | None = None
     lip_line: np.ndarray | None = None
+    generic_cage: bool = False
 
 
 @dataclass
@@ -149,7 +155,25 @@ def prepare_scan(mesh: TriMesh, landmarks: Mapping[str, np.ndarray] | None = Non
                                                              lip_line=settings.lip_line))
     dense = TriMesh(v, f, name=mesh.name)
     cage = dense
-    if settings.decimate:
+    if settings.generic_cage:
+        from ..anatomy.generic_head import shared_generic_head
+        from ..fitting.generic_to_scan import register_generic
+
+        if not marks:
+            raise MimeticError(f"{mesh.name}: a generic-mesh cage needs the scan's landmarks")
+        t = time.perf_counter()
+        generic = shared_generic_head()
+        try:
+            reg = register_generic(generic.skin, dense, generic.landmark_positions(), marks,
+                                   landmark_weights=GENERIC_CAGE_WEIGHTS)
+        except MimeticError as e:
+            raise MimeticError(f"{mesh.name}: generic cage: {e}") from None
+        cage = TriMesh(reg.mesh.vertices, reg.mesh.faces, name=f"{mesh.name}_cage")
+        rep = {k: v for k, v in reg.report.items() if k != "steps"}
+        steps["generic_cage"] = {"before": _counts(generic.skin.vertices, generic.skin.faces),
+                                 "after": _counts(cage.vertices, cage.faces), "seconds": time.perf_counter() - t,
+                                 **_compact_report(rep)}
+    elif settings.decimate:
         from ..geometry.decimation import decimate, feature_weights
 
         weights = None
@@ -173,10 +197,14 @@ def prepare_scan(mesh: TriMesh, landmarks: Mapping[str, np.ndarray] | None = Non
     report: dict[str, Any] = {"steps": steps, "input": _counts(mesh.vertices, mesh.faces),
                               "dense": _counts(dense.vertices, dense.faces), "cage": _counts(cage.vertices, cage.faces),
                               "triangles": int(len(cage.faces)), "seconds": time.perf_counter() - t_all}
-    # The chain's error: the last step that moved the surface (decimation, else denoising), from its own input.
+    # The chain's error: the last step that moved the surface (decimation, else denoising), from its own input;
+    # for a generic cage, its distance to the scan over the face (the rest of the head is the generic's).
     moved = [s for s in (steps.get("decimate"), steps.get("clean")) if s and "max_error_mm" in s]
     report["max_error_mm"] = float(moved[0]["max_error_mm"]) if moved else 0.0
     report["rms_error_mm"] = float(moved[0]["rms_error_mm"]) if moved else 0.0
+    if "generic_cage" in steps:
+        report["max_error_mm"] = float(steps["generic_cage"]["face_max_mm"])
+        report["rms_error_mm"] = float(steps["generic_cage"]["face_rms_mm"])
     return PreparedScan(dense, cage, marks, report)
 
 

@@ -71,6 +71,25 @@ def test_head_from_scan_makes_a_head_that_speaks(shared_data, tmp_path):
     _ok(mimetic("bake-speech", "--head", str(blend), "--text", "Hello world", "--out", str(baked)))
 
 
+def test_head_from_scan_on_the_generic_mesh(shared_data, tmp_path):
+    # --generic-mesh: the cage is the generic head's own skin registered onto the scan (same triangles), the scan
+    # bound to it as what is shown; the report's error is the cage's distance to the scan over the face.
+    from mimetic.core.anatomy.generic_head import shared_generic_head
+    blend, rep = tmp_path / "lps_generic.blend", tmp_path / "r.json"
+    _ok(mimetic("head-from-scan", str(shared_data / "heads" / "leeperrysmith_mm.ply"), "--landmarks",
+                str(LANDMARKS / "leeperrysmith_mm.json"), "--generic-mesh", "--out", str(blend), "--json", str(rep)))
+    report = json.loads(rep.read_text())
+    generic = shared_generic_head()
+    cage = report["steps"]["generic_cage"]
+    assert cage["after"]["triangles"] == len(generic.skin.faces) == report["triangles"]
+    assert cage["face_rms_mm"] <= 1.5 and cage["inverted_triangles"] == 0
+    assert report["rms_error_mm"] == cage["face_rms_mm"]
+    result = read_blend(blend, "from mimetic.addon.cage import render_meshes\n"
+                               "result = {'faces': len(skin.data.polygons), "
+                               "'render': [len(o.data.polygons) for o in render_meshes(skin)]}")
+    assert result["faces"] == len(generic.skin.faces) and len(result["render"]) == 1 and result["render"][0] > 17000
+
+
 @pytest.mark.parametrize("args, code, needle", [
     (["decimate", "{tmp}/missing.ply", "--triangles", "10", "--out", "{tmp}/x.ply"], 2, "no such scan file"),
     (["decimate", "{tmp}/notes.txt", "--triangles", "10", "--out", "{tmp}/x.ply"], 1, "notes.txt"),
