@@ -158,3 +158,27 @@ def test_on_both_shared_scans_no_bone_outside_and_no_skin_inside_the_eyes(shared
         assert not inside.any(), f"{scan}: {int(inside.sum())} skin vertices inside the {side} eyeball"
     icp = rep["refinement"]["icp"]
     assert icp["depth_residual_after_mm"]["rms"] < icp["depth_residual_before_mm"]["rms"]
+
+
+def test_a_held_out_mesh_with_automatic_landmarks_has_no_bone_outside_and_no_skin_in_the_eyes(shared_data, head):
+    # Held out from every tuning above: the production-UV version of the Lee Perry-Smith head (another mesh, another
+    # file format, file units of 47 mm as the mm version's extent shows), with no picked landmark at all.
+    import trimesh
+
+    from mimetic.core.fitting.auto_landmarks import find_landmarks
+    from mimetic.core.io.scan import normalise_scan
+
+    m = trimesh.load(str(shared_data / "heads" / "leeperrysmith_uv.glb"), force="mesh", process=False)
+    v = np.asarray(m.vertices, float)
+    v *= 0.40197 / float(np.ptp(v[:, 0]))                # the mm version is 401.97 mm wide
+    skin, _ = normalise_scan(v, np.asarray(m.faces), name="leeperrysmith_uv", units="m", up="auto", forward="auto")
+    found, _ = find_landmarks(skin, head.skin, head.landmark_positions())
+    h, rep = fit_head_to_scan(skin, found, head)
+    for role in ("cranium", "mandible"):
+        _, enclosed = inside_skin(skin, h.to_head(h.parts[role].vertices))
+        assert enclosed.all(), f"{int((~enclosed).sum())} {role} vertices outside the skin"
+    ev, ef = h.eye_mesh.vertices * h.uniform_scale(), h.eye_mesh.faces
+    for side in "LR":
+        c = h.to_head(h.eye_centers[side][None])[0]
+        assert not (winding_numbers(ev + c, ef, skin.vertices) > 0.5).any(), side
+        assert rep["refinement"]["eyes"][side]["seated"]
