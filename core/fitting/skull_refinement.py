@@ -26,6 +26,7 @@ import numpy as np
 from ..anatomy.eyes import surface_radius
 from ..anatomy.head import PART_ROLES, Head
 from ..errors import MimeticError
+from ..geometry.enclosure import inside_skin
 from ..geometry.mesh import TriMesh, face_normals
 from ..geometry.proximity import TriangleBvh, build_bvh, closest_points, ray_hits
 
@@ -214,7 +215,6 @@ def contain_parts(skin: TriMesh, head: Head, bvh: TriangleBvh | None = None) -> 
     moved (vertices of that part the field moved), max_move_mm}, the other parts' moved and max_move_mm, rounds,
     seconds.
     """
-    from .head_on_scan import inside_skin
     t0 = time.perf_counter()
     bvh = build_bvh(skin.vertices, skin.faces) if bvh is None else bvh
     fn = face_normals(skin.vertices, skin.faces)

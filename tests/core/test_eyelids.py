@@ -271,17 +271,18 @@ def test_bad_closures_positions_and_parameters_are_rejected(head, eyelids):
 
 
 def test_lee_perry_smith_scan_reports_why_it_has_no_lids_to_close(shared_data):
-    """The Lee Perry-Smith scan is a closed game mesh with its eyes shut (see its landmark file); the eyes placed by
-    the skull fit lie partly in front of the closed lids. There is no fissure, and build_eyelids says so."""
+    """The Lee Perry-Smith scan is a closed game mesh with its eyes shut (see its landmark file); the skull fit seats
+    the eyes behind the closed lids (core.fitting.skull_refinement). There is no fissure, and build_eyelids says so."""
     head = scan_head(shared_data, "leeperrysmith_mm")
     v = head.skin.vertices
     assert boundary_loops(head.skin.faces) == []
     radius = EYE_RADIUS * head.uniform_scale()
     for side in ("L", "R"):
-        # Independent fact: skin vertices lie well inside the placed eyeball sphere.
-        assert np.linalg.norm(v - _centre(head, side), axis=1).min() < radius - 0.002
+        # Independent fact: no skin vertex inside the placed eyeball sphere, the nearest within a few mm of it.
+        d = np.linalg.norm(v - _centre(head, side), axis=1).min()
+        assert radius <= d < radius + 0.003
     report = {}
     assert build_eyelids(head, report=report) is None
     reason = report["reason"]
     assert "L eye of head 'leeperrysmith_mm'" in reason and "R eye of head 'leeperrysmith_mm'" in reason
-    assert reason.count("passes through the eyeball") == 2
+    assert reason.count("the eye is covered, there is no fissure") == 2

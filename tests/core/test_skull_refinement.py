@@ -9,8 +9,9 @@ import pytest
 
 from mimetic.core.anatomy.head import Head
 from mimetic.core.fitting.affine import place_reference_skull
-from mimetic.core.fitting.head_on_scan import fit_head_to_scan, inside_skin
+from mimetic.core.fitting.head_on_scan import fit_head_to_scan
 from mimetic.core.fitting.skull_refinement import CLEARANCE, contain_parts, refine_affine, seat_eyes, skull_depths
+from mimetic.core.geometry.enclosure import inside_skin
 from mimetic.core.geometry.mesh import TriMesh, vertex_normals
 from mimetic.core.geometry.proximity import cap_boundary_loops, closest_points, winding_numbers
 from tests.core.conftest import LANDMARKS
