@@ -76,6 +76,8 @@ _SWEEP_FRACTION = 0.1
 _SWEEP_SAMPLE = 4096
 _SWEEP_RISE = 1.5
 _SWEEP_STALL = 0.02
+# An edge shorter than this fraction of the longest edge of the faces around its ends passes the angle floor.
+_KNOT = 0.2
 # A flip must raise the smaller minimum angle of its two faces by this much (radians), so flips do not oscillate.
 _FLIP_GAIN = math.radians(0.5)
 # Flips keep the surface nearly where it was: the two faces' normals differ by at most this (degrees) before a flip,
@@ -693,7 +695,7 @@ def _collapse_kernel(V, F, W, target_faces, bound2, max_edge2, min_angle, cos_li
     phase = 0 if live > sweep_faces else 1
     ecost = np.empty((m if phase == 0 else 0, 3))
     mark = np.zeros(n if phase == 0 else 0, np.int64)
-    sample = np.empty(_SWEEP_SAMPLE)
+    sample = np.empty(2 * _SWEEP_SAMPLE)
     if phase == 0:
         for f in range(m):
             for k in range(3):
@@ -746,22 +748,34 @@ def _collapse_kernel(V, F, W, target_faces, bound2, max_edge2, min_angle, cos_li
                     else:
                         phase = 1                 # the heap takes the rest
                         continue
-                # Next sweep: the threshold from a strided sample of the live edges' costs.
+                # Next sweep: the threshold from a strided sample of the live edges' costs. The stride follows the
+                # live count, not the input's: on a large input the live faces are a small fraction of the slots
+                # by the last sweeps, and a stride over all of them would sample a handful of edges, or none.
                 cnt = 0
-                stride = max(1, (3 * m) // _SWEEP_SAMPLE)
+                stride = max(1, (3 * live) // _SWEEP_SAMPLE)
                 for c in range(0, 3 * m, stride):
-                    if not fdead[c // 3] and cnt < _SWEEP_SAMPLE:
+                    if not fdead[c // 3] and cnt < sample.shape[0]:
                         sample[cnt] = ecost[c // 3, c % 3]
                         cnt += 1
                 if cnt == 0:
-                    break
+                    phase = 1
+                    continue
                 srt = np.sort(sample[:cnt])
                 # Never falling; and rising at least geometrically after a sweep that collapsed little: edges the
                 # checks refuse stay among the cheapest and would hold the quantile back. (Rising every sweep
                 # outruns the quantile on a large mesh, which needs many sweeps: the last ones then collapse in
                 # memory order whatever the cost.)
+                # (After the sweep that offered every edge, from the last finite threshold; and from a threshold of
+                # zero - a piecewise-flat mesh, such as a subdivided one, has many edges that cost nothing - to the
+                # next cost in the sample, which no factor reaches.)
                 rise = 1.0 if made >= _SWEEP_STALL * live else _SWEEP_RISE
-                tau = max(srt[min(cnt - 1, int(sweep_fraction * cnt))], rise * tau)
+                last = tau if tau < np.inf else tau_finite
+                tau = max(srt[min(cnt - 1, int(sweep_fraction * cnt))], rise * last)
+                if rise > 1.0:
+                    for c in range(cnt):
+                        if srt[c] > last:
+                            tau = max(tau, srt[c])
+                            break
                 if tau == np.inf:
                     phase = 1
                     continue
@@ -873,13 +887,20 @@ def _collapse_kernel(V, F, W, target_faces, bound2, max_edge2, min_angle, cos_li
             # A triangle sharper than the floor is allowed when the neighbourhood already has one as sharp (a scan's
             # slivers would otherwise block every collapse around them) - the result is never worse than the input.
             worst_old = np.inf
+            longest2 = 0.0
             for side in range(2):
                 ring = ra if side == 0 else rb
                 cnt = nfa if side == 0 else nfb
                 for i in range(cnt):
                     f = ring[i]
-                    worst_old = min(worst_old, _min_sin2(_pt(V, F[f, 0]), _pt(V, F[f, 1]), _pt(V, F[f, 2])))
-            ok = sharpest >= worst_old
+                    o0, o1, o2 = _pt(V, F[f, 0]), _pt(V, F[f, 1]), _pt(V, F[f, 2])
+                    worst_old = min(worst_old, _min_sin2(o0, o1, o2))
+                    longest2 = max(longest2, _longest_at(o0, o0, o1, o2), _longest_at(o1, o0, o1, o2))
+            # An edge far shorter than the edges around it (a knot of small faces left among large ones, which the
+            # zero-cost collapses of a piecewise-flat mesh leave behind) collapses whatever angles it makes: the
+            # faces it leaves sharp have short sides that collapse in turn, where the floor would freeze the knot.
+            ab = _minus(_pt(V, a), _pt(V, b))
+            ok = sharpest >= worst_old or _inner(ab, ab) < _KNOT * _KNOT * longest2
         if ok:
             # No two surviving faces on the same three vertices (a collapsed tetrahedron, a folded-over pair).
             for i in range(nnew):
