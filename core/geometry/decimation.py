@@ -68,12 +68,13 @@ _MAX_JUMP = 1.5
 _RING = 256
 # The sweeps (_collapse_kernel's phase 0) run while more faces remain than this many times the target (or this
 # fraction of the input without one); each sweep's threshold is this quantile of the live edges' costs, estimated on
-# this many of them, and rises at least this much after a sweep that collapsed fewer than this fraction of the live
-# faces.
+# this many of them (a stride over all the slots, but never fewer than the second count of live ones), and rises at
+# least this much after a sweep that collapsed fewer than this fraction of the live faces.
 _SWEEP_UNTIL = 4.0
 _SWEEP_UNTIL_FRACTION = 0.05
 _SWEEP_FRACTION = 0.1
 _SWEEP_SAMPLE = 4096
+_SWEEP_SAMPLE_MIN = 128
 _SWEEP_RISE = 1.5
 _SWEEP_STALL = 0.02
 # An edge shorter than this fraction of the longest edge of the faces around its ends passes the angle floor.
@@ -90,11 +91,13 @@ _FIT_ITERATIONS = 4
 _FIT_POINTS_PER_FACE = 1000
 # Steering a count without a bound (decimate's steer): the bound starts at this fraction of the edge of an even
 # mesh at the target count and grows by this factor whenever no collapse fits under it; it is kept on this many
-# points per target face, or as many as this work (points times collapses) allows.
+# points per target face, or one per this many input faces, or as many as this work (points times collapses) allows,
+# whichever is most.
 _STEER_START = 0.03
 _STEER_EDGE_CAP = 3.0
 _STEER_RELAX = 1.1
 _STEER_POINTS_PER_FACE = 10
+_STEER_INPUT_FACES = 250
 _STEER_WORK = 3e9
 # Steps of the walk that finds a point's nearest face again between fitting rounds.
 _WALK_STEPS = 3
@@ -748,11 +751,12 @@ def _collapse_kernel(V, F, W, target_faces, bound2, max_edge2, min_angle, cos_li
                     else:
                         phase = 1                 # the heap takes the rest
                         continue
-                # Next sweep: the threshold from a strided sample of the live edges' costs. The stride follows the
-                # live count, not the input's: on a large input the live faces are a small fraction of the slots
-                # by the last sweeps, and a stride over all of them would sample a handful of edges, or none.
+                # Next sweep: the threshold from a strided sample of the live edges' costs. The stride shortens
+                # with the live count to keep at least _SWEEP_SAMPLE_MIN of them: on a large input the live faces
+                # are a small fraction of the slots by the last sweeps, and a stride over all of them would sample
+                # a handful of edges, or none.
                 cnt = 0
-                stride = max(1, (3 * live) // _SWEEP_SAMPLE)
+                stride = max(1, min((3 * m) // _SWEEP_SAMPLE, (3 * live) // _SWEEP_SAMPLE_MIN))
                 for c in range(0, 3 * m, stride):
                     if not fdead[c // 3] and cnt < sample.shape[0]:
                         sample[cnt] = ecost[c // 3, c % 3]
@@ -1582,7 +1586,9 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, *, triangles: int | None =
         relax = _STEER_RELAX
         if bound_m is None:
             # Its work grows with points times collapses: a small mesh keeps them all, a large one a subset.
-            keep = min(len(points), max(_STEER_POINTS_PER_FACE * target,
+            # (A very large input, millions of faces, keeps one per _STEER_INPUT_FACES of its faces: the points
+            # left per face of the result are what the bound holds between.)
+            keep = min(len(points), max(_STEER_POINTS_PER_FACE * target, len(f) // _STEER_INPUT_FACES,
                                         int(_STEER_WORK / max(len(f) - target, 1))))
             pick = np.sort(np.random.default_rng(4).choice(len(points), keep, replace=False))
             points, point_faces = points[pick], point_faces[pick]
