@@ -17,7 +17,8 @@ distance (a thin fold or pocket, cheap to the quadrics for its small area) wait 
 
 A collapse is refused when it would flip or fold a face (normal change over a limit), make a triangle sharper than an
 angle floor (unless a face around the edge is that sharp already: a scan's slivers must not freeze their
-neighbourhood), make an edge longer than a cap, break the link condition (Dey et al. 1999: the result stays a
+neighbourhood; nor when the edge is far shorter than those around it, a knot of small faces left among large ones),
+make an edge longer than a cap, break the link condition (Dey et al. 1999: the result stays a
 2-manifold) or, with a distance bound, move the surface away from the original by more than the bound. The bound is
 tracked on points of the original surface (its vertices plus coarse area samples), each assigned to the current face
 nearest to it: a collapse re-measures the points of the faces it changes against the new local faces only, which
