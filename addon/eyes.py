@@ -10,7 +10,9 @@ The channels (all ordinary animatable Blender data):
   the iris texture radially (core.anatomy.shading.pupil_uv_radius) instead of drawing it again per frame;
 - brightness: the teeth and tongue materials' MOUTH_NODE is driven by the mandible's opening channel
   (rotation_euler.x) and turned into a factor by a Map Range node (smoothstep: core.anatomy.shading.mouth_brightness),
-  so it follows whatever moves the jaw: a pose, the Live Preview, the speech bake's keys.
+  so it follows whatever moves the jaw: a pose, the Live Preview, the speech bake's keys; the eyes' APERTURE_NODE is
+  driven by `skin.mimetic.eyes.aperture` (1 - the blink, keyed by the bake, set by the preview) and darkens the eye
+  the same way (core.anatomy.shading.eye_brightness).
 
 Lazy: none of this exists on a head until asked (`ensure_shading`, a gaze target set); a head without a gaze target
 computes no gaze, keys no eye and has no lid keys.
@@ -24,6 +26,8 @@ from . import compat
 PUPIL_NODE = "Mimetic Pupil"
 MOUTH_NODE = "Mimetic Mouth Opening"
 BRIGHTNESS_NODE = "Mimetic Brightness"
+APERTURE_NODE = "Mimetic Lid Aperture"
+EYE_BRIGHTNESS_NODE = "Mimetic Eye Brightness"
 LID_KEY_PREFIX = "Mimetic lids gaze "
 # Gaze pitches (degrees) of the lid keys: the vertical range of core.anatomy.gaze.GazeLimits in 7.5° steps. The keys
 # blend linearly between knots while the lids turn about the eye centre and saturate (core.anatomy.eyelids); on the
@@ -225,46 +229,64 @@ def _bsdf(tree):
     return bsdf
 
 
+def _darkening(mat, value_name, ramp_name, from_max, dark):
+    """A Value node (named value_name) whose value darkens the material: Base Color x Map Range(value: 0..from_max
+    -> dark..1, smoothstep). Idempotent: an existing chain is returned as it is. Returns the Value node."""
+    tree = compat.material_node_tree(mat)
+    nodes, links = tree.nodes, tree.links
+    value = nodes.get(value_name)
+    if value is not None:
+        return value
+    bsdf = _bsdf(tree)
+    base = bsdf.inputs["Base Color"]
+    if base.is_linked:
+        source = base.links[0].from_socket
+    else:
+        colour = nodes.new("ShaderNodeRGB")
+        colour.name = colour.label = f"Mimetic Base Colour ({value_name})"
+        colour.outputs[0].default_value = tuple(base.default_value)
+        colour.location = (bsdf.location[0] - 440, bsdf.location[1] + 60)
+        source = colour.outputs[0]
+    value = nodes.new("ShaderNodeValue")
+    value.name = value.label = value_name
+    ramp = nodes.new("ShaderNodeMapRange")
+    ramp.name = ramp.label = ramp_name
+    ramp.interpolation_type = 'SMOOTHSTEP'
+    ramp.clamp = True
+    ramp.inputs["From Min"].default_value = 0.0
+    ramp.inputs["From Max"].default_value = from_max
+    ramp.inputs["To Min"].default_value = dark
+    ramp.inputs["To Max"].default_value = 1.0
+    scale = nodes.new("ShaderNodeVectorMath")
+    scale.name = f"Mimetic Darken ({value_name})"
+    scale.operation = 'SCALE'
+    links.new(value.outputs[0], ramp.inputs["Value"])
+    links.new(source, scale.inputs[0])
+    links.new(ramp.outputs["Result"], scale.inputs["Scale"])
+    links.new(scale.outputs["Vector"], base)
+    x, y = bsdf.location
+    for k, n in enumerate((scale, ramp, value)):
+        n.location = (x - 220 * (k + 1), y + 260)
+    return value
+
+
 def _mouth_material(mat, mandible):
     """Teeth / tongue: Base Color x brightness(mandible opening). Idempotent: an existing MOUTH_NODE is re-driven."""
     from ..core.anatomy.shading import MOUTH_DARK, MOUTH_OPEN_RAD
 
-    tree = compat.material_node_tree(mat)
-    nodes, links = tree.nodes, tree.links
-    opening = nodes.get(MOUTH_NODE)
-    if opening is None:
-        bsdf = _bsdf(tree)
-        base = bsdf.inputs["Base Color"]
-        colour = nodes.new("ShaderNodeRGB")
-        colour.name = colour.label = "Mimetic Base Colour"
-        if base.is_linked:
-            source = base.links[0].from_socket
-        else:
-            colour.outputs[0].default_value = tuple(base.default_value)
-            source = colour.outputs[0]
-        opening = nodes.new("ShaderNodeValue")
-        opening.name = opening.label = MOUTH_NODE
-        ramp = nodes.new("ShaderNodeMapRange")
-        ramp.name = ramp.label = BRIGHTNESS_NODE
-        ramp.interpolation_type = 'SMOOTHSTEP'
-        ramp.clamp = True
-        ramp.inputs["From Min"].default_value = 0.0
-        ramp.inputs["From Max"].default_value = MOUTH_OPEN_RAD
-        ramp.inputs["To Min"].default_value = MOUTH_DARK
-        ramp.inputs["To Max"].default_value = 1.0
-        scale = nodes.new("ShaderNodeVectorMath")
-        scale.name = "Mimetic Darken"
-        scale.operation = 'SCALE'
-        links.new(opening.outputs[0], ramp.inputs["Value"])
-        links.new(source, scale.inputs[0])
-        links.new(ramp.outputs["Result"], scale.inputs["Scale"])
-        links.new(scale.outputs["Vector"], base)
-        x, y = bsdf.location
-        for k, n in enumerate((scale, ramp, opening)):
-            n.location = (x - 220 * (k + 1), y + 260)
-        colour.location = (x - 440, y + 60)
+    opening = _darkening(mat, MOUTH_NODE, BRIGHTNESS_NODE, MOUTH_OPEN_RAD, MOUTH_DARK)
     _driver(opening.outputs[0], mandible, "rotation_euler[0]")
     return opening
+
+
+def _eye_material(mat, skin):
+    """Eye: the pupil (_pupil_material), then Base Color x brightness(lid aperture, skin.mimetic.eyes.aperture)."""
+    from ..core.anatomy.shading import EYE_DARK
+
+    pupil = _pupil_material(mat, skin)
+    aperture = _darkening(mat, APERTURE_NODE, EYE_BRIGHTNESS_NODE, 1.0, EYE_DARK)
+    _driver(aperture.outputs[0], skin, "mimetic.eyes.aperture")
+    return pupil
 
 
 def _pupil_material(mat, skin):
@@ -363,13 +385,14 @@ def ensure_shading(skin):
         for mat in obj.data.materials:
             if mat is not None and mat.name not in seen:
                 seen.add(mat.name)
-                _pupil_material(mat, skin)
+                _eye_material(mat, skin)
                 done.append(mat)
     return done
 
 
 def pupil_changed(pg, context):
-    """The pupil property changed: make sure the eye material reads it (the first change builds the nodes)."""
+    """The pupil or the lid aperture changed: make sure the eye material reads them (the first change builds the
+    nodes)."""
     from .scene import head_root
 
     skin = head_root(pg.id_data)
@@ -377,7 +400,8 @@ def pupil_changed(pg, context):
         return
     objs = eye_objects(skin)
     mats = [m for o in objs.values() for m in o.data.materials if m is not None]
-    if any(PUPIL_NODE not in compat.material_node_tree(m).nodes for m in mats):
+    if any(PUPIL_NODE not in compat.material_node_tree(m).nodes or APERTURE_NODE not in
+           compat.material_node_tree(m).nodes for m in mats):
         try:
             ensure_shading(skin)
         except MimeticError as e:

@@ -70,6 +70,9 @@ class Applier:
         # Gaze (addon.eyes): set by the session when the head has a gaze target; the eyes' channels are put back.
         self.gaze = None
         self.saved_eyes = []
+        # The lids' aperture (1 - the blink) lights the eyes (addon.eyes); touched only once a blink happens.
+        self.saved_aperture = float(skin.mimetic.eyes.aperture)
+        self.blink = 0.0
 
     def follow(self, rig):
         """Turn the eyes toward rig's target on every frame (and the lids with them when rig has eyelids); the
@@ -104,6 +107,9 @@ class Applier:
             self._head(params[2:5])
         if self.gaze is not None:
             self._look(t, float(params[5]))
+        if float(params[5]) != self.blink:
+            self.blink = float(params[5])
+            self.skin.mimetic.eyes.aperture = 1.0 - self.blink
         flat = self.buffer.ravel()
         if self.key_block is not None:
             self.key_block.points.foreach_set("co", flat)
@@ -146,6 +152,8 @@ class Applier:
             eye.rotation_euler = rot
         if self.gaze is not None:
             self.skin.mimetic.eyes.pupil_mm = self.saved_pupil
+        if self.blink != 0.0 or self.skin.mimetic.eyes.aperture != self.saved_aperture:
+            self.skin.mimetic.eyes.aperture = self.saved_aperture
         loc, rot, mode, _ = self.saved_skin
         self.skin.rotation_mode = mode
         self.skin.location = loc

@@ -193,6 +193,9 @@ class MIMETIC_PG_eyes(bpy.types.PropertyGroup):
                               description="The upper lid lowers when the eyes look down and rises when they look up")
     pupil_mm: FloatProperty(name="Pupil", description="Pupil diameter (the eye material reads it through a driver)",
                             default=3.5, min=2.0, max=8.0, precision=2, update=_pupil_changed)
+    aperture: FloatProperty(name="Lid Aperture", default=1.0, min=0.0, max=1.0, update=_pupil_changed,
+                            description="How open the lids are (1 open, 0 shut in a blink); the eyes darken as they "
+                                        "close (paper §4.1; the eye material reads it through a driver)")
     note: StringProperty(name="Note", description="What the last aim of the eyes said (target out of range, behind "
                                                   "the head, ...)")
 

@@ -9,7 +9,8 @@ articulator parameter at full value plus one for the blink, weights from the cur
 Eyes (addon.eyes), only for a head with a gaze target: each eye's rotation keyed toward the target frame by frame
 (the target read per frame when it is animated, the head motion compensated, saccades from the eyes' own seed), and
 the lids following the gaze as shape keys (addon.eyes.LID_KEY_PREFIX) weighted by the eyes' pitch and faded out by
-the blink; the pupil (skin.mimetic.eyes.pupil_mm) keyed with seeded unrest about its current value
+the blink; the pupil (skin.mimetic.eyes.pupil_mm) keyed with seeded unrest about its current value; the lids'
+aperture (skin.mimetic.eyes.aperture, 1 - the blink) keyed when the line blinks, for the eyes' brightness
 (core.speech.pupil). The teeth and tongue brightness follows the keyed jaw through its material driver.
 
 Render meshes bound to the skin (addon.cage) get the same keys, deformed from the skin's, with curves of their own.
@@ -330,7 +331,7 @@ def apply_bake(skin, plan, scene=None, progress=None):
     try:
         if posed:
             pose.reset_pose(skin)
-        if plan.gaze is not None:
+        if plan.gaze is not None or np.any(plan.curves.blink > 0):
             from .eyes import ensure_shading
             ensure_shading(skin)
         record = _write(skin, scene, plan, frames, made)
@@ -454,7 +455,11 @@ def _write(skin, scene, plan, frames, made):
             actions.append(a.name)
     moves = bool(np.any(curves.head_rotation != 0))
     pupil = gaze.pupil if gaze is not None else None
-    if moves or pupil is not None:
+    # Paper §4.1: the lids' aperture also sets the eyes' brightness (addon.eyes, the eye material's driver); keyed
+    # only when the line blinks and the head has eyes.
+    from .eyes import eye_objects
+    blinks = bool(np.any(curves.blink > 0)) and bool(eye_objects(skin))
+    if moves or pupil is not None or blinks:
         a, fc, s = _new_action(TEMP_PREFIX + "Speech Head", 'OBJECT', skin)
         made.append(("action", a.name))
         if moves:
@@ -464,6 +469,8 @@ def _write(skin, scene, plan, frames, made):
                 _curve(fc, "rotation_euler", c, frames, rot[:, c])
         if pupil is not None:
             _curve(fc, "mimetic.eyes.pupil_mm", 0, frames, pupil)
+        if blinks:
+            _curve(fc, "mimetic.eyes.aperture", 0, frames, 1.0 - curves.blink)
         _push_to_track(skin, a, s, frames[0], made)
         actions.append(a.name)
 

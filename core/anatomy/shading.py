@@ -10,6 +10,10 @@ of the jaw opening θ (rad about the TMJ axis, core.anatomy.jaw): DARK at and be
 on. The paper gives no figures; DARK = 0.35 and OPEN = 0.20 rad (about the opening of /aa/ in the shipped
 coarticulation table, 0.15-0.17 rad, plus a margin) are our choice, tuned by eye in Cycles renders.
 
+Eye brightness: paper §4.1 "the aperture of the eyelids ... is also used to control the brightness of the eyes":
+lids nearly closed shadow the eyeball. brightness(a) = EYE_DARK + (1 - EYE_DARK) · smoothstep(0, 1, a) of the lids'
+aperture a (1 open, 0 shut: 1 - the blink's closure). EYE_DARK = 0.4 is our choice (the paper gives no figure).
+
 Pupil: the iris texture is drawn once with a pupil of TEXTURE_PUPIL_MM; another pupil diameter p is shown by
 re-mapping the texture radially, as the iris stroma stretches: texture radius r_t(r) = r · p0 / p inside the pupil
 (r < p / 2), linear from p0 / 2 at the pupil margin to the limbus R (IRIS_DIAMETER / 2) across the iris, and r
@@ -26,6 +30,7 @@ from .reference import EYE_RADIUS
 
 MOUTH_DARK = 0.35
 MOUTH_OPEN_RAD = 0.20
+EYE_DARK = 0.4
 TEXTURE_PUPIL_MM = 3.5
 # The physiological range of the pupil, 2-8 mm (Watson & Yellott 2012, "A unified formula for light-adapted pupil
 # size", J Vision 12(10):12), within what iris_texture can draw (1.5-8 mm).
@@ -47,6 +52,21 @@ def mouth_brightness(jaw_rotation: npt.ArrayLike, dark: float = MOUTH_DARK,
     if not np.all(np.isfinite(t)):
         raise MimeticError("mouth brightness: the jaw opening is not finite (NaN or infinite)")
     u = np.clip(t / open_rad, 0.0, 1.0)
+    return dark + (1.0 - dark) * u * u * (3.0 - 2.0 * u)
+
+
+def eye_brightness(aperture: npt.ArrayLike, dark: float = EYE_DARK) -> np.ndarray:
+    """Brightness factor of the eyes ((T,) float64 in [dark, 1]) at lid apertures ((T,), 1 open, 0 shut); see the
+    module doc. Non-decreasing, dark at <= 0, 1 at >= 1."""
+    if not (np.isfinite(dark) and 0.0 <= dark <= 1.0):
+        raise MimeticError(f"eye brightness: the shut-lid brightness must be in [0, 1], got {dark!r}")
+    try:
+        a = np.atleast_1d(np.asarray(aperture, np.float64))
+    except (TypeError, ValueError) as exc:
+        raise MimeticError(f"eye brightness: the lid aperture must be numbers in [0, 1] ({exc})") from exc
+    if not np.all(np.isfinite(a)):
+        raise MimeticError("eye brightness: the lid aperture is not finite (NaN or infinite)")
+    u = np.clip(a, 0.0, 1.0)
     return dark + (1.0 - dark) * u * u * (3.0 - 2.0 * u)
 
 

@@ -10,7 +10,7 @@ import bpy
 
 from mimetic.addon import eyes
 from mimetic.addon.scene import head_objects, head_root_of, write_head
-from mimetic.core.anatomy.shading import MOUTH_DARK, MOUTH_OPEN_RAD, mouth_brightness
+from mimetic.core.anatomy.shading import EYE_DARK, MOUTH_DARK, MOUTH_OPEN_RAD, eye_brightness, mouth_brightness
 from mimetic.core.errors import MimeticError
 from tests.blender.conftest import make_head
 
@@ -210,6 +210,31 @@ def test_the_pupil_property_drives_the_eye_material(addon):
     assert skin.keyframe_insert("mimetic.eyes.pupil_mm", frame=1)
 
 
+def test_the_lid_aperture_darkens_the_eyes(addon):
+    # Paper §4.1: the lids' aperture also sets the eyes' brightness.
+    skin = _small()
+    skin.mimetic.eyes.aperture = 0.5                          # the first change builds the nodes
+    for side in ("EYE_L", "EYE_R"):
+        mat = head_objects(skin)[side].data.materials[0]
+        ramp = mat.node_tree.nodes[eyes.EYE_BRIGHTNESS_NODE]
+        assert ramp.interpolation_type == 'SMOOTHSTEP' and ramp.clamp
+        assert ramp.inputs["To Min"].default_value == pytest.approx(EYE_DARK)
+        assert ramp.inputs["From Max"].default_value == pytest.approx(1.0)
+        assert _evaluated_value(mat, eyes.APERTURE_NODE) == pytest.approx(0.5)
+        # The darkening multiplies what fed the Base Color before (the pupil-mapped iris image).
+        base = next(n for n in mat.node_tree.nodes if n.type == 'BSDF_PRINCIPLED').inputs["Base Color"]
+        assert base.links[0].from_node.operation == 'SCALE'
+        assert eyes.PUPIL_NODE in mat.node_tree.nodes
+    skin.mimetic.eyes.aperture = 0.0
+    assert _evaluated_value(mat, eyes.APERTURE_NODE) == pytest.approx(0.0)
+    # Smoothstep from EYE_DARK (shut) to 1 (open), 0.7 half open.
+    assert eye_brightness([0.0, 0.5, 1.0]) == pytest.approx([EYE_DARK, EYE_DARK + (1 - EYE_DARK) * 0.5, 1.0])
+    n = len(mat.node_tree.nodes)
+    eyes.ensure_shading(skin)
+    assert len(mat.node_tree.nodes) == n                      # idempotent
+    assert skin.keyframe_insert("mimetic.eyes.aperture", frame=1)
+
+
 # --- the speech bake and the Live Preview (the generic head, muscles built) ------------------------------------
 
 def _track():
@@ -278,6 +303,27 @@ def test_the_bake_keys_the_eyes_and_the_lids_following_them(skin):
         assert ad is None or not [t for t in ad.nla_tracks if t.name == asp.TRACK]
     key = skin.data.shape_keys
     assert not [k for k in key.key_blocks if k.name.startswith(eyes.LID_KEY_PREFIX)]
+
+
+def test_the_bake_keys_the_lid_aperture_of_its_blinks(skin):
+    from mimetic.addon import speech as asp
+
+    scene = bpy.context.scene
+    # Seed 33 blinks at 0.23 s into this 1.08 s line (core.speech.noise.blink_times).
+    plan = asp.plan_bake(skin, asp.SpeechInput(_track()), mode="compressed", keys=4, seed=33, blink=True,
+                         head_motion=False)
+    blink = plan.curves.blink
+    assert blink.max() > 0.9
+    asp.apply_bake(skin, plan)
+    mat = head_objects(skin)["EYE_L"].data.materials[0]
+    assert eyes.APERTURE_NODE in mat.node_tree.nodes
+    for i in range(0, plan.curves.frames, 2):
+        scene.frame_set(1 + i)
+        assert skin.mimetic.eyes.aperture == pytest.approx(1.0 - blink[i], abs=1e-5)
+    shut = int(np.argmax(blink))
+    scene.frame_set(1 + shut)
+    assert _evaluated_value(mat, eyes.APERTURE_NODE) == pytest.approx(1.0 - blink[shut], abs=1e-5)
+    asp.remove_bake(skin)
 
 
 def test_a_bake_without_gaze_target_computes_no_gaze(skin):

@@ -260,6 +260,17 @@ def test_mouth_brightness_is_monotonic_and_reaches_its_values():
         mouth_brightness([np.nan])
 
 
+def test_eye_brightness_follows_the_lid_aperture():
+    from mimetic.core.anatomy.shading import EYE_DARK, eye_brightness
+    a = np.linspace(-0.2, 1.2, 300)
+    b = eye_brightness(a)
+    assert np.all(np.diff(b) >= 0)
+    assert np.all(b[a <= 0] == EYE_DARK) and np.all(b[a >= 1] == 1.0)
+    assert eye_brightness(0.5)[0] == pytest.approx(0.5 * (1 + EYE_DARK))      # smoothstep's midpoint
+    with pytest.raises(MimeticError, match="aperture"):
+        eye_brightness([np.inf])
+
+
 def test_pupil_map_keeps_the_limbus_and_moves_the_margin():
     from mimetic.core.anatomy.eyes import IRIS_DIAMETER
     from mimetic.core.anatomy.reference import EYE_RADIUS
