@@ -462,3 +462,17 @@ def _read_jaw_weights(skin):
             if g.group == index:
                 w[v.index] = g.weight
     return w
+
+
+def json_property(obj, key):
+    """The JSON text stored in obj[key] (a custom property: a bake's or a fit's record), parsed; None when absent or
+    not JSON."""
+    import json
+
+    text = obj.get(key)
+    if not text:
+        return None
+    try:
+        return json.loads(text)
+    except (TypeError, ValueError):
+        return None

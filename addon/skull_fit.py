@@ -75,13 +75,9 @@ def store_record(skin, record):
 
 def stored_record(skin):
     """The skin's FIT_PROPERTY as a dict, or None when the head was not fitted here."""
-    text = skin.get(FIT_PROPERTY)
-    if not text:
-        return None
-    try:
-        return json.loads(text)
-    except (TypeError, ValueError):
-        return None
+    from .scene import json_property
+
+    return json_property(skin, FIT_PROPERTY)
 
 
 def _world_landmarks(obj, landmarks=None):

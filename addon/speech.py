@@ -143,13 +143,9 @@ def _push_to_track(target, action, slot, start_frame, made):
 
 def bake_record(skin):
     """The previous bake's record on the skin: {"keys": [...], "actions": [...], "strip": name, ...} or None."""
-    text = skin.get(BAKE_PROPERTY)
-    if not text:
-        return None
-    try:
-        return json.loads(text)
-    except (TypeError, ValueError):
-        return None
+    from .scene import json_property
+
+    return json_property(skin, BAKE_PROPERTY)
 
 
 def _bake_targets(skin):

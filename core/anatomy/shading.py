@@ -37,37 +37,34 @@ TEXTURE_PUPIL_MM = 3.5
 PUPIL_RANGE_MM = (2.0, 8.0)
 
 
+def _brightness(values, dark, span, what, unit):
+    """dark + (1 - dark) * smoothstep(0, span, values), (T,) float64, after checking the inputs (what names the
+    quantity and its unit in messages)."""
+    if not (np.isfinite(dark) and 0.0 <= dark <= 1.0):
+        raise MimeticError(f"{what} brightness: the darkest brightness must be in [0, 1], got {dark!r}")
+    if not (np.isfinite(span) and span > 0.0):
+        raise MimeticError(f"{what} brightness: the full-brightness value must be positive {unit}, got {span!r}")
+    try:
+        t = np.atleast_1d(np.asarray(values, np.float64))
+    except (TypeError, ValueError) as exc:
+        raise MimeticError(f"{what} brightness: the {what} must be numbers ({unit}) ({exc})") from exc
+    if not np.all(np.isfinite(t)):
+        raise MimeticError(f"{what} brightness: the {what} is not finite (NaN or infinite)")
+    u = np.clip(t / span, 0.0, 1.0)
+    return dark + (1.0 - dark) * u * u * (3.0 - 2.0 * u)
+
+
 def mouth_brightness(jaw_rotation: npt.ArrayLike, dark: float = MOUTH_DARK,
                      open_rad: float = MOUTH_OPEN_RAD) -> np.ndarray:
     """Brightness factor of the teeth and tongue ((T,) float64 in [dark, 1]) at jaw openings ((T,) rad); see the
     module doc. Non-decreasing in the opening, dark at <= 0, 1 at >= open_rad."""
-    if not (np.isfinite(dark) and 0.0 <= dark <= 1.0):
-        raise MimeticError(f"mouth brightness: the closed-mouth brightness must be in [0, 1], got {dark!r}")
-    if not (np.isfinite(open_rad) and open_rad > 0.0):
-        raise MimeticError(f"mouth brightness: the full-brightness opening must be positive radians, got {open_rad!r}")
-    try:
-        t = np.atleast_1d(np.asarray(jaw_rotation, np.float64))
-    except (TypeError, ValueError) as exc:
-        raise MimeticError(f"mouth brightness: the jaw opening must be numbers (radians) ({exc})") from exc
-    if not np.all(np.isfinite(t)):
-        raise MimeticError("mouth brightness: the jaw opening is not finite (NaN or infinite)")
-    u = np.clip(t / open_rad, 0.0, 1.0)
-    return dark + (1.0 - dark) * u * u * (3.0 - 2.0 * u)
+    return _brightness(jaw_rotation, dark, open_rad, "mouth opening", "radians")
 
 
 def eye_brightness(aperture: npt.ArrayLike, dark: float = EYE_DARK) -> np.ndarray:
     """Brightness factor of the eyes ((T,) float64 in [dark, 1]) at lid apertures ((T,), 1 open, 0 shut); see the
     module doc. Non-decreasing, dark at <= 0, 1 at >= 1."""
-    if not (np.isfinite(dark) and 0.0 <= dark <= 1.0):
-        raise MimeticError(f"eye brightness: the shut-lid brightness must be in [0, 1], got {dark!r}")
-    try:
-        a = np.atleast_1d(np.asarray(aperture, np.float64))
-    except (TypeError, ValueError) as exc:
-        raise MimeticError(f"eye brightness: the lid aperture must be numbers in [0, 1] ({exc})") from exc
-    if not np.all(np.isfinite(a)):
-        raise MimeticError("eye brightness: the lid aperture is not finite (NaN or infinite)")
-    u = np.clip(a, 0.0, 1.0)
-    return dark + (1.0 - dark) * u * u * (3.0 - 2.0 * u)
+    return _brightness(aperture, dark, 1.0, "lid aperture", "0 shut to 1 open")
 
 
 def pupil_uv_radius(rho: npt.ArrayLike, pupil_mm: float, texture_pupil_mm: float = TEXTURE_PUPIL_MM) -> np.ndarray:
