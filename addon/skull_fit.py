@@ -21,6 +21,7 @@ import bpy
 from ..core.errors import MimeticError
 from ..core.fitting import landmarks as core_landmarks
 from ..core.geometry.mesh import TriMesh
+from ..core.io.json_values import jsonable
 from . import landmarks as blender_landmarks
 
 FIT_PROPERTY = "mimetic_skull_fit"
@@ -58,15 +59,6 @@ def fit_head(mesh, picked, source, file_to_head=None, name=None, check_axes=True
               "reference": {k: [float(c) for c in reference[k]] for k in picked},
               **residuals(head.skull_to_head, picked, reference), "check": check, "fit": fit}
     return head, record
-
-
-def jsonable(x):
-    """json.dumps's default= for numpy values."""
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, np.generic):
-        return x.item()
-    return str(x)
 
 
 def store_record(skin, record):

@@ -6,6 +6,7 @@ import json
 
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 
+from ..core.io.json_values import jsonable
 from .base import MimeticOperator
 
 UNIT_ITEMS = (("auto", "Auto", "From the head's size (a head is about 230 mm chin to crown)"),
@@ -43,22 +44,12 @@ class _ScanOperator(MimeticOperator):
     def _finish(self, context, obj, new, report):
         from ..core.io.scan_preparation import summary
 
-        new.mimetic.scan_report = json.dumps(report, default=_jsonable)
+        new.mimetic.scan_report = json.dumps(report, default=jsonable)
         for o in list(context.view_layer.objects.selected):
             o.select_set(False)
         new.select_set(True)
         context.view_layer.objects.active = new
         self.report({'INFO'}, f"'{obj.name}' -> '{new.name}': {summary(report)}")
-
-
-def _jsonable(x):
-    import numpy as np
-
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, np.generic):
-        return x.item()
-    return str(x)
 
 
 class MIMETIC_OT_clean_scan(_ScanOperator):

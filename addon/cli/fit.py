@@ -74,7 +74,7 @@ def _scan_object(bpy, path, has_file):
 
 def run(args, out):
     """Fit, write `out` (.blend, checked writable by the caller). Returns the report (JSON-able with
-    addon.skull_fit.jsonable): input_file, output_file, landmarks_source, units, landmarks (name -> [x, y, z], the
+    core.io.json_values.jsonable): input_file, output_file, landmarks_source, units, landmarks (name -> [x, y, z], the
     input's own coordinates and units), residuals_mm (name -> mm), rms_mm, max_mm, check, fit, seconds, and with
     --poses, poses (core.sim.pose.demo_pose_damage)."""
     import bpy

@@ -476,12 +476,13 @@ def run_scan_step(args):
     if args.step == "decimate" and args.triangles is None and args.max_error_mm is None:
         raise UsageError("decimate needs --triangles N, --max-error-mm E or both")
     report_path = writable_file(args.json, "--json", ".json") if args.json else None
+    from ...core.io.json_values import jsonable
     from . import scan
 
     report = scan.run(args, out)
     if report_path:
         with open(report_path, "w", encoding="utf-8") as fh:
-            json.dump(report, fh, indent=1, default=scan.jsonable)
+            json.dump(report, fh, indent=1, default=jsonable)
     return 0
 
 
@@ -504,7 +505,7 @@ def run_fit(args):
 
     report = fit.run(args, out)
     if report_path:
-        from ..skull_fit import jsonable
+        from ...core.io.json_values import jsonable
 
         with open(report_path, "w", encoding="utf-8") as fh:
             json.dump(report, fh, indent=1, default=jsonable)

@@ -10,17 +10,6 @@ Each prints one line per step and returns a report whose top level holds `triang
 import os
 import time
 
-import numpy as np
-
-
-def jsonable(x):
-    """json.dump's default= for numpy values."""
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, np.generic):
-        return x.item()
-    return str(x)
-
 
 def _settings(args):
     from ...core.io.scan_preparation import ScanSettings
