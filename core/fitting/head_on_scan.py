@@ -87,8 +87,10 @@ def fit_head_to_scan(skin: TriMesh, picked: Mapping[str, npt.ArrayLike], generic
     timings["bind_s"] = time.perf_counter() - t
     t = time.perf_counter()
     inside = {}
+    # The containment has just tested the bone where it now is: only the other parts are tested here.
+    known = refinement["containment"].pop("inside") if refine else {}
     for role, part in head.parts.items():
-        solid, enclosed = inside_skin(skin, head.to_head(part.vertices), bvh=bvh)
+        solid, enclosed = known[role] if role in known else inside_skin(skin, head.to_head(part.vertices), bvh=bvh)
         inside[role] = {"solid": float(solid.mean()), "enclosed": float(enclosed.mean())}
     timings["inside_s"] = time.perf_counter() - t
     report = dict(fit=fit, picked=sorted(picked), transferred=sorted(transferred),

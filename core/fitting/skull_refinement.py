@@ -213,7 +213,9 @@ def contain_parts(skin: TriMesh, head: Head, bvh: TriangleBvh | None = None) -> 
     within the solid, or in a cavity no ray escapes, such as a scan's mouth bag). Returns report: per bone part
     {outside_before, outside_after, near_before, near_after (within the clearance under the outer surface),
     moved (vertices of that part the field moved), max_move_mm}, the other parts' moved and max_move_mm, rounds,
-    seconds.
+    seconds, and inside: per bone part (solid (k,) bool, enclosed (k,) bool) of core.fitting.head_on_scan.inside_skin
+    at the final positions (each vertex tested where it is, or where it last was if it has moved by less than its
+    distance to the skin since: it cannot have crossed it).
     """
     t0 = time.perf_counter()
     bvh = build_bvh(skin.vertices, skin.faces) if bvh is None else bvh
@@ -226,14 +228,16 @@ def contain_parts(skin: TriMesh, head: Head, bvh: TriangleBvh | None = None) -> 
     start = {r: p.copy() for r, p in pts.items()}
     # The enclosed test (winding numbers and rays) is the costly one: it is redone only for vertices that moved by
     # more than their distance to the skin at their last test (only those can have crossed it).
-    enclosed = {r: inside_skin(skin, pts[r], bvh=bvh)[1] for r in bone}
+    tests = {r: inside_skin(skin, pts[r], bvh=bvh) for r in bone}
+    solid = {r: tests[r][0] for r in bone}
+    enclosed = {r: tests[r][1] for r in bone}
     tested_at = {r: pts[r].copy() for r in bone}
     tested_dist = {r: closest_points(skin.vertices, skin.faces, pts[r], bvh=bvh)[1] for r in bone}
 
     def state(r):
         stale = np.linalg.norm(pts[r] - tested_at[r], axis=1) >= tested_dist[r]
         if stale.any():
-            enclosed[r][stale] = inside_skin(skin, pts[r][stale], bvh=bvh)[1]
+            solid[r][stale], enclosed[r][stale] = inside_skin(skin, pts[r][stale], bvh=bvh)
             tested_at[r][stale] = pts[r][stale]
         closest, dist, n = _skin_frame(skin, bvh, pts[r], fn)
         tested_dist[r][stale] = dist[stale]
@@ -263,6 +267,7 @@ def contain_parts(skin: TriMesh, head: Head, bvh: TriangleBvh | None = None) -> 
         extra = extra + _smooth_field(S, Mv, extra, WARP_RADIUS)
     A_inv = np.linalg.inv(head.skull_to_head)
     report: dict[str, Any] = {}
+    inside: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     for r in roles:
         moved = np.linalg.norm(pts[r] - start[r], axis=1)
         report[r] = {"moved": int((moved > 1e-6).sum()), "max_move_mm": float(moved.max() * 1000)}
@@ -270,6 +275,7 @@ def contain_parts(skin: TriMesh, head: Head, bvh: TriangleBvh | None = None) -> 
             outside, near, _ = state(r)
             report[r].update(outside_before=before[r][0], near_before=before[r][1],
                              outside_after=int(outside.sum()), near_after=int(near.sum()))
+            inside[r] = (solid[r].copy(), enclosed[r].copy())
         part = head.parts[r].copy()
         part.vertices = pts[r] @ A_inv[:3, :3].T + A_inv[:3, 3]
         head.parts[r] = part
@@ -278,6 +284,7 @@ def contain_parts(skin: TriMesh, head: Head, bvh: TriangleBvh | None = None) -> 
     head.tmj_origin = back[-1]
     report["rounds"] = rounds
     report["seconds"] = time.perf_counter() - t0
+    report["inside"] = inside
     return report
 
 

@@ -104,6 +104,11 @@ def test_containment_pushes_bone_back_under_a_skin_pressed_onto_the_chin(head):
     assert rep["mandible"]["outside_before"] >= 10
     assert rep["mandible"]["outside_after"] == 0 and rep["mandible"]["near_after"] == 0
     assert not _outside_by_winding(pressed.skin, mand).any()
+    # Its inside tests, reused by the fit's report, are those of the final positions.
+    from mimetic.core.geometry.enclosure import inside_skin
+    for role, pts in (("mandible", mand), ("cranium", pressed.to_head(pressed.parts["cranium"].vertices))):
+        solid, enclosed = inside_skin(pressed.skin, pts)
+        assert np.array_equal(rep["inside"][role][0], solid) and np.array_equal(rep["inside"][role][1], enclosed)
     # Under the skin by the clearance at least, measured independently.
     outer = np.linalg.norm(mand - chin, axis=1) < 0.03
     assert closest_points(v, head.skin.faces, mand[outer])[1].min() >= CLEARANCE["mandible"] * 0.99
