@@ -147,7 +147,11 @@ class Engine:
         self._params = {"muscles": {}, "jaw_rotation": 0.0, "jaw_translation": 0.0}
         self.jaw = jaw_pose(head)
         self._has_mandible = bool(np.any(net.bone == MANDIBLE))
-        self._near_mandible = (net.bone == MANDIBLE) | (net.bone == DEEP)
+        self._carry = net.jaw_carry if net.jaw_carry is not None else (net.bone == MANDIBLE).astype(np.float64)
+        # The skin the open jaw moves: what it carries (the margin grows from there) and the far side of the
+        # carriage band, whose small share of the motion fades within the band itself.
+        self._near_mandible = (net.bone == MANDIBLE) | (net.bone == DEEP) | (self._carry >= 0.5)
+        self._band = (self._carry > 0) & ~self._near_mandible
         self._walled = net.simulated & (net.gap > NO_WALL_GAP)
         self._has_bones = "cranium" in head.parts or "mandible" in head.parts
         self._has_teeth = self._has_bones and ("teeth_upper" in head.parts or "teeth_lower" in head.parts)
@@ -224,10 +228,11 @@ class Engine:
 
     def _attachments(self, pose, x=None, reuse=True):
         """Attachments for a jaw pose. The mandible's nodes have their tissue anchors, bone normals, shear rest points
-        and walls carried by the jaw. Every other node the moved mandible comes near gets its wall from the nearest
-        bone where the node is now, at x (n, 3) (default: the current positions): the bone pushes it aside, it does
-        not carry it. reuse: keep those nodes and walls while the jaw stays within JAW_WALL_REUSE of where they were
-        found (carried by the mandible meanwhile)."""
+        and walls carried by the jaw; across the jaw's border (SkinNetwork.jaw_carry) the anchors and shear rest points
+        take only their share of its motion, the walls staying on each node's own bone. Every other node the moved
+        mandible comes near gets its wall from the nearest bone where the node is now, at x (n, 3) (default: the
+        current positions): the bone pushes it aside, it does not carry it. reuse: keep those nodes and walls while
+        the jaw stays within JAW_WALL_REUSE of where they were found (carried by the mandible meanwhile)."""
         net = self.network
         att = Attachments(net.anchor.copy(), net.normal.copy(), net.rest.copy(), net.wall.copy(),
                           np.zeros(net.n, bool))
@@ -238,6 +243,11 @@ class Engine:
         att.shear[on] = pose.move_points(net.rest[on])
         att.normal[on] = pose.move_normals(net.normal[on])
         att.wall[on] = pose.move_points(net.wall[on])       # on the mandible or the lower teeth it carries
+        part = (self._carry > 0) & (self._carry < 1)
+        if part.any():
+            w = self._carry[part, None]
+            att.anchor[part] = net.anchor[part] + w * (pose.move_points(net.anchor[part]) - net.anchor[part])
+            att.shear[part] = net.rest[part] + w * (pose.move_points(net.rest[part]) - net.rest[part])
         cache = self._pushed_cache if reuse else None
         if cache is not None and abs(cache[0] - pose.rotation) < JAW_WALL_REUSE[0] and \
                 abs(cache[1] - pose.translation) < JAW_WALL_REUSE[1]:
@@ -438,7 +448,8 @@ class Engine:
         net = self.network
         need = np.zeros(net.n, bool)
         need[self._muscle_nodes] = True
-        if self._has_mandible and not self.jaw.is_rest:
+        jaw = self._has_mandible and not self.jaw.is_rest
+        if jaw:
             need |= self._near_mandible | self._att.pushed
         if not self.economy:
             need[:] = True
@@ -450,6 +461,8 @@ class Engine:
                 # At least one edge ring, so that every needed node's springs end on simulated nodes where they can.
                 self._grown[key] = net.grow(need, self.margin) | net.rings(need, 1)
             need = self._grown[key].copy()
+        if jaw and self.economy:
+            need |= net.rings(self._band, 1)
         if include_unsettled and len(self._active):
             self._sync()
             a = self._active

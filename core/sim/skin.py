@@ -9,7 +9,8 @@ Springs, all stored once as node pairs:
 Per node:
 - a tissue spring to its attachment point on the skull: the closest point of cranium ∪ mandible in the head frame,
   rest length the current distance, stiffness κ·A_node (a Winkler foundation, κ in N/m³). Nodes whose closest bone
-  is the mandible are carried by the jaw (core.anatomy.jaw). A head without a skull (a scan before fitting) is tied
+  is the mandible are carried by the jaw (core.anatomy.jaw); across the border the attachments take a harmonic share
+  of the jaw's motion (jaw_carriage). A head without a skull (a scan before fitting) is tied
   instead to an inward-offset copy of its own surface (the vertex moved `free_depth` along the inward normal);
 - a shear spring: zero rest length, from the node to its own rest position carried by the same bone, stiffness
   κ_s·A_node. A tissue spring of rest length d resists only motion along itself (its tangential stiffness at rest is
@@ -37,6 +38,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ..errors import MimeticError
+from ..geometry.edge_paths import edge_distances
 from ..geometry.mesh import edges_with_counts, face_normals, vertex_normals
 
 if TYPE_CHECKING:
@@ -77,6 +79,9 @@ class Material:
     mass_scaling_step: s, the explicit step selective mass scaling aims for (None: no scaling).
     mass_scaling_budget: the most mass scaling may add, as a fraction of the total mass.
     max_edge_factor: cap on ΣA/L0² in the edge stiffness, so slivers do not make one spring arbitrarily stiff.
+    jaw_blend_inner, jaw_blend_cranium, jaw_blend_deep: m, the band over which the jaw's carriage of the attachments
+        fades (jaw_carriage): the jaw-borne skin within jaw_blend_inner of other skin, the cranium's skin within
+        jaw_blend_cranium of the jaw's, the deep tissue (neck) within jaw_blend_deep. All 0: a hard border.
     """
 
     membrane: float = 200.0
@@ -93,12 +98,16 @@ class Material:
     max_edge_factor: float = 2.0
     mass_scaling_step: float | None = 1.0e-3
     mass_scaling_budget: float = 0.02
+    jaw_blend_inner: float = 0.020
+    jaw_blend_cranium: float = 0.025
+    jaw_blend_deep: float = 0.060
 
     def __post_init__(self):
         for name in ("membrane", "foundation", "density", "free_depth", "muscle_stiffness"):
             if not getattr(self, name) > 0:
                 raise MimeticError(f"skin material: {name} must be positive, got {getattr(self, name)}")
-        for name in ("bending", "shear_foundation", "mass_damping", "stiffness_damping", "gap"):
+        for name in ("bending", "shear_foundation", "mass_damping", "stiffness_damping", "gap", "jaw_blend_inner",
+                     "jaw_blend_cranium", "jaw_blend_deep"):
             if not getattr(self, name) >= 0:
                 raise MimeticError(f"skin material: {name} must not be negative, got {getattr(self, name)}")
         lo, hi = self.depth_range
@@ -125,6 +134,8 @@ class SkinNetwork:
     gap: (n,) float64 m, the half-space offset (NO_WALL_GAP where there is none).
     ring_ptr, ring_nbr: CSR edge adjacency ((n + 1,) int64, (2 * edges,) int64), for growing regions by edge rings.
     simulated: (n,) bool, nodes that take part (a vertex in no face has no mass and stays where it is).
+    jaw_carry: (n,) float64 in [0, 1], the share of the jaw's motion each node's attachments take (jaw_carriage; None:
+    the mandible's nodes 1, the rest 0).
     alpha, beta: Rayleigh damping (1/s, s). notes: plain-language remarks from the build (e.g. nodes found inside bone).
     """
 
@@ -154,6 +165,7 @@ class SkinNetwork:
     beta: float
     material: Material
     notes: list = field(default_factory=list)
+    jaw_carry: np.ndarray | None = None
 
     @property
     def n(self) -> int:
@@ -177,22 +189,9 @@ class SkinNetwork:
         return float(np.sqrt(m.membrane / max(m.shear_foundation, 1e-300)))
 
     def grow(self, seeds: np.ndarray, distance: float) -> np.ndarray:
-        """Boolean (n,) mask of the nodes within `distance` (m) of the seeds along mesh edges (shortest paths,
-        relaxed edge by edge as Bellman–Ford does). seeds: (n,) bool or indices."""
-        dist = np.full(self.n, np.inf)
-        dist[seeds] = 0.0
-        if not np.isfinite(dist).any():
-            return np.zeros(self.n, bool)
-        a = np.repeat(np.arange(self.n), np.diff(self.ring_ptr))
-        b = self.ring_nbr
-        length = np.linalg.norm(self.rest[a] - self.rest[b], axis=1)
-        for _ in range(self.n):
-            reach = dist[a] + length
-            useful = (reach < dist[b]) & (reach <= distance)
-            if not useful.any():
-                break
-            np.minimum.at(dist, b[useful], reach[useful])
-        return dist <= distance
+        """Boolean (n,) mask of the nodes within `distance` (m) of the seeds along mesh edges. seeds: (n,) bool or
+        indices."""
+        return edge_distances(self.rest, self.ring_ptr, self.ring_nbr, seeds, distance) <= distance
 
     def rings(self, seeds: np.ndarray, count: int) -> np.ndarray:
         """Boolean (n,) mask of the seed nodes grown by `count` edge rings. seeds: (n,) bool or indices."""
@@ -208,6 +207,38 @@ class SkinNetwork:
             flat = np.repeat(starts - np.cumsum(np.concatenate([[0], lens[:-1]])), lens) + np.arange(lens.sum())
             mask[self.ring_nbr[flat]] = True
         return mask
+
+
+def jaw_carriage(rest: np.ndarray, edges: np.ndarray, ring_ptr: np.ndarray, ring_nbr: np.ndarray,
+                 bone: np.ndarray, simulated: np.ndarray, material: "Material") -> np.ndarray:
+    """(n,) float64 in [0, 1]: how much of the jaw's motion each node's attachments (tissue anchor and shear rest
+    point) take. 1 on the skin the mandible carries, more than `jaw_blend_inner` from any other skin; 0 on the skin
+    the cranium holds more than `jaw_blend_cranium` from the mandible's, and on deep tissue (neck) more than
+    `jaw_blend_deep` from it; harmonic in between (core.geometry.harmonic: the smoothest field, least distortion
+    across the band).
+
+    Why: the nearest bone decides which nodes the jaw carries. Across that border neighbours 10 mm apart would have
+    anchors that part by the whole jaw motion (35 mm at the chin for a 20 degree opening): the membrane cannot take
+    the step and folds under the chin and behind the jaw angle. The tissue there — the floor of the mouth and the
+    submental skin over the hyoid muscles, the parotid behind the ramus, the lip corners — is joined to both and
+    follows in part."""
+    from ..geometry.harmonic import harmonic_field
+
+    m = material
+    carried = (bone == MANDIBLE) & simulated
+    if not carried.any():
+        return np.zeros(len(rest))
+    others = simulated & ~carried
+    reach = max(m.jaw_blend_cranium, m.jaw_blend_deep)
+    to_jaw = edge_distances(rest, ring_ptr, ring_nbr, carried, reach) if reach > 0 else np.full(len(rest), np.inf)
+    to_other = edge_distances(rest, ring_ptr, ring_nbr, others, m.jaw_blend_inner) if m.jaw_blend_inner > 0 \
+        else np.full(len(rest), np.inf)
+    band = np.where(bone == DEEP, m.jaw_blend_deep, m.jaw_blend_cranium)
+    fixed = ~simulated | (carried & (to_other >= m.jaw_blend_inner)) | (~carried & (to_jaw >= band))
+    if fixed.all():
+        return carried.astype(np.float64)
+    w, _ = harmonic_field(rest, edges, fixed, carried.astype(np.float64))
+    return np.clip(w, 0.0, 1.0)
 
 
 def bending_pairs(faces: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
@@ -515,6 +546,10 @@ def build_network(head: "Head", material: Material | None = None) -> SkinNetwork
         notes.append(f"mass scaling added {added.sum() * 1e3:.3g} g ({added.sum() / mass.sum():.2%}) to "
                      f"{int((added > 0).sum())} nodes")
     mass = mass + added
+    jaw_carry = jaw_carriage(V, edges, ring_ptr, ring_nbr, bone, simulated, material)
+    blended = (jaw_carry > 0) & (jaw_carry < 1)
+    if blended.any():
+        notes.append(f"{int(blended.sum())} nodes across the jaw's border follow it in part")
     return SkinNetwork(rest=V.copy(), faces=F.astype(np.int32), springs=springs, rest_length=rest_length,
                        stiffness=stiffness, kind=kind, area=area, depth=depth, mass=mass, added_mass=added,
                        anchor=anchor, bone=bone, wall=wall_point, no_teeth=no_teeth,
@@ -522,4 +557,4 @@ def build_network(head: "Head", material: Material | None = None) -> SkinNetwork
                        shear_stiffness=shear_stiffness, normal=normal, gap=gap, ring_ptr=ring_ptr, ring_nbr=ring_nbr,
                        simulated=simulated,
                        alpha=float(material.mass_damping), beta=float(material.stiffness_damping),
-                       material=material, notes=notes)
+                       material=material, notes=notes, jaw_carry=jaw_carry)

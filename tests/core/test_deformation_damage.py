@@ -50,12 +50,30 @@ def test_a_squashed_column_of_cells_counts_as_collapsed_not_inverted():
     assert d["worst_sound_min_angle_deg"] < 2.0
 
 
-def test_demo_poses_of_the_generic_head_fold_no_lip_or_cheek_triangle(head):
+def test_demo_poses_of_the_generic_head_fold_and_collapse_no_triangle(head):
     from mimetic.core.sim.pose import demo_pose_damage
     damage = demo_pose_damage(head)
     assert set(damage) == {"smile", "f", "i", "u", "jaw_open"}
-    for name in ("smile", "f", "i", "u"):
-        assert damage[name]["inverted"] == 0 and damage[name]["collapsed"] == 0, (name, damage[name])
-    # The open jaw folds the skin under the chin and behind the jaw angle today (issue 12 leaves it open): the count
-    # is reported, not hidden; none of its sound triangles collapse.
-    assert damage["jaw_open"]["collapsed"] == 0
+    # Issue 12: no inverted triangle and none of the sound ones collapsed, the open jaw included (it folded 58 under
+    # the chin and behind the jaw angle before the jaw's carriage faded across its border: core.sim.skin.jaw_carriage).
+    for name, d in damage.items():
+        assert d["inverted"] == 0 and d["collapsed"] == 0, (name, d)
+
+
+def test_a_hard_jaw_border_folds_the_open_jaw(head):
+    """The same pose with the carriage band switched off (Material jaw_blend_* = 0) folds the skin: the band is what
+    removes the folds, not something else."""
+    from mimetic.core.anatomy.expressions import by_name
+    from mimetic.core.sim.engine import Engine
+    from mimetic.core.sim.muscle_drive import build_drive
+    from mimetic.core.sim.pose import JawDrive, solve
+    from mimetic.core.sim.skin import MANDIBLE, Material
+
+    hard = Material(jaw_blend_inner=0.0, jaw_blend_cranium=0.0, jaw_blend_deep=0.0)
+    engine = Engine(head, JawDrive(build_drive(head)), material=hard)
+    net = engine.network
+    assert net.jaw_carry is not None
+    np.testing.assert_array_equal(net.jaw_carry, (net.bone == MANDIBLE) & net.simulated)
+    ex = by_name()["jaw_open"]
+    x = solve(engine, head, dict(ex.muscles), ex.jaw_rotation, ex.jaw_translation)
+    assert deformation_damage(head.skin.vertices, x, head.skin.faces)["inverted"] > 20

@@ -6,6 +6,7 @@ import pytest
 
 from mimetic.core.anatomy.jaw import jaw_pose
 from mimetic.core.errors import MimeticError
+from mimetic.core.geometry.mesh_quality import deformation_damage
 from mimetic.core.geometry.proximity import winding_numbers
 from mimetic.core.sim.engine import Engine
 from mimetic.core.sim.skin import MANDIBLE
@@ -83,6 +84,20 @@ def test_frozen_nodes_are_a_small_fraction_and_change_little(head, net, drive):
     assert np.array_equal(full.positions, head.skin.vertices) and full.time == 0.0
 
 
+def test_the_open_jaw_simulates_half_the_skin_and_matches_the_full_solve(head, net):
+    """Economy with the jaw open: the carried skin grown by the margin, plus the far side of the carriage band
+    (jaw_carry < 0.5) with one ring and no margin of its own. Against every node simulated: within 3 % of the peak
+    displacement (measured 1.8 %; 1.3 % with the old hard border)."""
+    lean, full = Engine(head, network=net), Engine(head, network=net, economy=False)
+    got, ref = lean.static_solve(jaw_rotation=0.3), full.static_solve(jaw_rotation=0.3)
+    peak = np.linalg.norm(ref - head.skin.vertices, axis=1).max()
+    assert lean.stats.static["active_nodes"] < 0.6 * net.n
+    assert np.abs(got - ref).max() < 0.03 * peak
+    # Every node whose attachments the jaw moves is simulated.
+    lean.set_params(jaw_rotation=0.3)
+    assert np.isin(np.nonzero(net.jaw_carry > 0)[0], lean.active_nodes).all()
+
+
 def test_mirror_symmetric_pulls_give_mirror_symmetric_displacements(head, net, drive):
     p = mirror_partner(head.skin.vertices)
     mirror = np.array([-1.0, 1.0, 1.0])
@@ -112,9 +127,22 @@ def test_the_open_jaw_carries_the_chin_and_keeps_the_skin_off_the_skull(head, ne
     forehead = int(np.argmin(np.linalg.norm(head.skin.vertices - lm["forehead"], axis=1)))
     assert np.linalg.norm(x[forehead] - head.skin.vertices[forehead]) == 0.0
     assert inside_skull(head, pose, x) == 0
+    # The static solution is an equilibrium of the dynamics: adopted, it stays where it is.
+    adopted = Engine(head, network=net)
+    adopted.static_solve(jaw_rotation=rot, jaw_translation=trans, adopt=True)
+    assert np.abs(adopted.advance(0.5) - x).max() < 1e-4
+    # From rest the dynamics reach an equilibrium of their own: behind the jaw angle, where the swung-back ramus
+    # compresses the skin against the neck, the skin has more than one (two phases of a wrinkle, a few mm apart,
+    # as it had before the jaw's carriage faded across its border, at 0.2 and 0.35 rad). Elsewhere the two agree, and
+    # neither folds a triangle.
     e.set_params(jaw_rotation=rot, jaw_translation=trans)
     y = e.advance(0.5)
-    assert np.abs(y - x).max() < 1e-4
+    apart = np.linalg.norm(y - x, axis=1) > 1e-4
+    assert apart.mean() < 0.05, int(apart.sum())
+    # Lateral and below the mouth: at the jaw angles, not on the face.
+    assert np.all(np.abs(head.skin.vertices[apart, 0]) > 0.04) and np.all(head.skin.vertices[apart, 2] < -0.05)
+    for z in (x, y):
+        assert deformation_damage(head.skin.vertices, z, head.skin.faces)["inverted"] == 0
     assert inside_skull(head, pose, y) == 0
 
 
