@@ -3,6 +3,7 @@ the mirror against the exact reflection, JSON import and export round trips, Fit
 Transform undoable and leaving the scene unchanged on bad input, and `mimetic fit` on the Lee Perry-Smith scan."""
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -485,3 +486,68 @@ def test_refit_carries_the_refinement_and_rebuilds_the_muscles(addon, generic_sk
     moved = max(float(np.abs(np.concatenate(after[k]) - np.concatenate(before[k])).max()) for k in before
                 if len(np.concatenate(after[k])) == len(np.concatenate(before[k])))
     assert moved > 1e-4                                      # re-adapted to the new skin and skull
+
+
+def test_the_modal_pick_loop_walks_the_names_from_viewport_clicks(ball):
+    """The modal pick as the viewport drives it: clicks in a (synthetic) perspective 3D view set the asked-for
+    landmark where the pixel's ray meets the surface (brute-force cast, 0.1 mm), the header names the next one,
+    clicks outside the view or on empty space set nothing, Ctrl+Z is held back, Esc ends. Background Blender has no
+    window to run a modal handler in, so the loop's own method is driven event by event."""
+    from types import SimpleNamespace
+
+    from bpy_extras import view3d_utils
+    from mathutils import Matrix, Vector
+
+    from mimetic.addon.landmarks import LandmarkPicker
+    from mimetic.core.fitting.landmarks import PICK_ORDER
+    from mimetic.operators.landmarks import MIMETIC_OT_pick_landmarks as Pick
+
+    centre = Vector(ball.location)
+    eye = centre + Vector((0.05, -0.8, 0.1))
+    cam = (centre - eye).to_track_quat('-Z', 'Y').to_matrix().to_4x4()
+    cam.translation = eye
+    width, height, near, far, f = 800, 600, 0.01, 10.0, 1.0 / math.tan(math.radians(25))
+    proj = Matrix(((f * height / width, 0, 0, 0), (0, f, 0, 0),
+                   (0, 0, (far + near) / (near - far), 2 * far * near / (near - far)), (0, 0, -1, 0)))
+    view = cam.inverted()
+    region = SimpleNamespace(x=120, y=40, width=width, height=height)
+    rv3d = SimpleNamespace(view_matrix=view, perspective_matrix=proj @ view, is_perspective=True,
+                           view_perspective='PERSP')
+    headers, warnings = [], []
+    area = SimpleNamespace(header_text_set=headers.append, tag_redraw=lambda: None)
+    op = SimpleNamespace(_picker=LandmarkPicker(ball), _area=area, _region=region, _rv3d=rv3d,
+                         report=lambda kind, text: warnings.append(text))
+    op._header = lambda: Pick._header(op)
+
+    def event(kind, value, px, py, ctrl=False):
+        return SimpleNamespace(type=kind, value=value, mouse_x=region.x + px, mouse_y=region.y + py, ctrl=ctrl)
+
+    tris = world_triangles(ball)
+    W = np.array(ball.matrix_world, float)
+    co = np.array([v.co[:] for v in ball.data.vertices], float) @ W[:3, :3].T + W[:3, 3]
+    front = co[np.argsort(co[:, 1])[:40:9]]                 # vertices facing the camera, spread out
+    for name, target in zip(PICK_ORDER, front):
+        px, py = view3d_utils.location_3d_to_region_2d(region, rv3d, Vector(target))
+        px, py = int(round(px)), int(round(py))
+        assert Pick.modal(op, None, event('LEFTMOUSE', 'PRESS', px, py)) == {'RUNNING_MODAL'}
+        o = np.array(view3d_utils.region_2d_to_origin_3d(region, rv3d, (px, py)))
+        d = np.array(view3d_utils.region_2d_to_vector_3d(region, rv3d, (px, py)))
+        got = world_landmark(ball, name)
+        assert np.linalg.norm(got - brute_ray(tris, o, d)) < 1e-4
+        assert np.linalg.norm(got - target) < 2e-3            # the pixel's ray passes within a pixel of the vertex
+        assert Pick.modal(op, None, event('LEFTMOUSE', 'RELEASE', px, py)) == {'PASS_THROUGH'}
+    n = len(front)
+    assert len(ball.mimetic.landmarks) == n and op._picker.current == PICK_ORDER[n]
+    assert headers[-1].startswith(f"Pick landmark: {PICK_ORDER[n]}")
+    # Outside the viewport's region (the sidebar, say): passed on, nothing set.
+    assert Pick.modal(op, None, event('LEFTMOUSE', 'PRESS', width + 30, 10)) == {'PASS_THROUGH'}
+    # Empty space: a warning, the same name asked again.
+    assert Pick.modal(op, None, event('LEFTMOUSE', 'PRESS', 2, 2)) == {'RUNNING_MODAL'}
+    assert warnings[-1] == "missed the surface" and op._picker.current == PICK_ORDER[n]
+    assert len(ball.mimetic.landmarks) == n
+    # Navigation passes through; Ctrl+Z is held back while the pick runs; Esc ends and clears the header.
+    assert Pick.modal(op, None, event('MIDDLEMOUSE', 'PRESS', 400, 300)) == {'PASS_THROUGH'}
+    assert Pick.modal(op, None, event('Z', 'PRESS', 400, 300, ctrl=True)) == {'RUNNING_MODAL'}
+    assert "before undoing" in warnings[-1]
+    assert Pick.modal(op, None, event('ESC', 'PRESS', 400, 300)) == {'FINISHED'}
+    assert headers[-1] is None
