@@ -234,7 +234,13 @@ def jaw_carriage(rest: np.ndarray, edges: np.ndarray, ring_ptr: np.ndarray, ring
     to_other = edge_distances(rest, ring_ptr, ring_nbr, others, m.jaw_blend_inner) if m.jaw_blend_inner > 0 \
         else np.full(len(rest), np.inf)
     band = np.where(bone == DEEP, m.jaw_blend_deep, m.jaw_blend_cranium)
-    fixed = ~simulated | (carried & (to_other >= m.jaw_blend_inner)) | (~carried & (to_jaw >= band))
+    full = carried & (to_other >= m.jaw_blend_inner)
+    if not full.any():
+        # A jaw-borne region narrower than the band (a small or oddly cut scan): its middle is carried fully, or
+        # the field would have nothing to hold it at 1 and the jaw would carry nothing.
+        deepest = float(to_other[carried].max())
+        full = carried & (to_other >= 0.5 * deepest)
+    fixed = ~simulated | full | (~carried & (to_jaw >= band))
     if fixed.all():
         return carried.astype(np.float64)
     w, _ = harmonic_field(rest, edges, fixed, carried.astype(np.float64))

@@ -93,3 +93,16 @@ def test_the_jaw_carries_the_chin_fully_and_not_the_upper_face(head):
     assert at("lip_corner_L") == pytest.approx(at("lip_corner_R"), abs=1e-6)
     # The band is a band: mandible-borne nodes far inside it are fully carried.
     assert np.mean(c[net.bone == MANDIBLE] == 1.0) > 0.5
+
+
+def test_a_band_wider_than_the_jaw_region_still_carries_its_middle(head):
+    """jaw_blend_inner wider than any jaw-borne node is from other skin: the deepest half of the region is carried
+    fully rather than the field collapsing to 0 (which would leave the jaw carrying nothing)."""
+    from mimetic.core.sim.skin import MANDIBLE, Material, build_network
+
+    net = build_network(head, Material(jaw_blend_inner=1.0))
+    c = net.jaw_carry
+    assert c is not None
+    on = net.bone == MANDIBLE
+    chin = np.argmin(np.linalg.norm(net.rest - head.landmarks["chin"].position(head.skin), axis=1))
+    assert c[chin] == pytest.approx(1.0) and np.mean(c[on] > 0.5) > 0.6
