@@ -25,9 +25,10 @@ A last guard (not in Amberg et al.): where a triangle turned over or collapsed t
 (a landmark pulling one face, a rim folding under), the last stage is rerun with the edges around it stiffer, until
 none is left (REPAIR_ROUNDS at most).
 
-Measured (tests/benchmarks/register.py, the fixture landmarks): over the face, Igea 0.67 mm RMS / 4.0 mm max, Lee
-Perry-Smith 1.22 mm RMS / 6.3 mm max (one patch beside each mouth corner, where its lips run into the mouth bag),
-no inverted triangle, the 5th-percentile minimum angle as good as the generic mesh's.
+Measured (tests/benchmarks/register.py, the fixture landmarks): over the face, Igea 0.51 mm RMS / 3.5 mm max, Lee
+Perry-Smith 0.85 mm RMS / 4.6 mm max (at a mouth corner), no inverted triangle, the 5th-percentile minimum angle as
+good as the generic mesh's. The last two stiffnesses (0.2, 0.1; the rims held at RIM_ALPHA) took Lee Perry-Smith from
+6.3 mm max (a crease beside each mouth corner the template spanned) and Igea from 4.0 mm.
 
 Units: metres throughout (the solve runs in coordinates centred on the template and divided by its RMS radius, so
 the stiffness weights do not depend on the head's size); reports give millimetres.
@@ -51,7 +52,12 @@ from .head_on_scan import bind_to_surface
 
 # Stiffness schedule (Amberg et al. Algorithm 1: alpha_i decreasing), in the normalised coordinates; the last value
 # lets the template follow the scan's lips and nose while the edges' stiffness still keeps the triangles' shapes.
-STIFFNESS = (50.0, 25.0, 12.0, 6.0, 3.0, 1.5, 0.8, 0.4)
+STIFFNESS = (50.0, 25.0, 12.0, 6.0, 3.0, 1.5, 0.8, 0.4, 0.2, 0.1)
+# Around the openings (edges within RIM_RINGS rings of a rim, which has no data term) the stiffness never falls under
+# RIM_ALPHA: softer, the rims would be dragged open by the surface around them (the eye openings of Igea stretched
+# by 37 %); elsewhere the last stages let the template into the creases beside the mouth corners.
+RIM_ALPHA = 0.4
+RIM_RINGS = 2
 # Translation weight of G (Amberg et al. §3.1), for the unit-radius coordinates.
 GAMMA = 1.0
 # Landmark weight beta relative to a data term's, while the stiffness is high; it falls with the stiffness (their §4:
@@ -436,9 +442,21 @@ def register_generic(generic: TriMesh, scan: TriMesh, generic_landmarks: Mapping
     X[:, :3, :] = np.eye(3)[None]
     v = v0.copy()
     steps: list[dict[str, Any]] = []
+    near_rim = np.zeros(n, bool)
+    for loop in loops:
+        near_rim[loop] = True
+    for _ring in range(RIM_RINGS):
+        near_rim[f[near_rim[f].any(axis=1)].ravel()] = True
+    rim_edge = near_rim[sys_.nbr] | near_rim[np.repeat(np.arange(n), np.diff(sys_.start))]
+
     def stage(alpha, beta, X, v):
+        nonlocal sys_
         inner, iters, worst = 0, 0, 0.0
         counts: dict[str, int] = {}
+        base = sys_.ew
+        if alpha < RIM_ALPHA:
+            # Edge weights scale alpha^2 per edge: (RIM_ALPHA / alpha)^2 keeps the rims' edges at RIM_ALPHA.
+            sys_ = sys_._replace(ew=np.where(rim_edge, base * (RIM_ALPHA / alpha) ** 2, base))
         for _ in range(MAX_STEPS):
             u, w, counts = _correspondences(v, f, scan, bvh, scan_normals, boundary_face, data_ok)
             w2 = w * w
@@ -459,6 +477,7 @@ def register_generic(generic: TriMesh, scan: TriMesh, generic_landmarks: Mapping
                 break
         steps.append({"alpha": float(alpha), "beta": float(beta), "steps": inner, "cg_iterations": iters,
                       "cg_residual": worst, **counts})
+        sys_ = sys_._replace(ew=base)
         return X, v
 
     beta = 0.0
