@@ -17,7 +17,7 @@ LAYERS = (
     ("mimetic.core.geometry", 1),
     ("mimetic.core.anatomy", 2),
     ("mimetic.core.fitting", 3),
-    ("mimetic.core.sim", 4),
+    ("mimetic.core.sim", 4), ("mimetic.core.texture", 4),
     ("mimetic.core.speech", 5),
     ("mimetic.core.realtime", 6),
     ("mimetic.core.io", 7), ("mimetic.core.bake", 7),
