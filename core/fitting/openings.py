@@ -31,7 +31,7 @@ from ..anatomy.reference import EYE_RADIUS
 from ..errors import MimeticError
 from ..geometry.cleanup import cut_faces
 from ..geometry.intersection import self_intersections
-from ..geometry.mesh import boundary_loops, edges_with_counts, vertex_normals
+from ..geometry.mesh import boundary_loops, edges_with_counts, vertex_normals, vertex_rings
 from ..geometry.proximity import build_bvh, cap_boundary_loops, winding_boundaries, winding_numbers
 
 # Eye centre from the eye corners, measured on the generic head (core.anatomy.generic_head: reference.EYE_CENTER_L
@@ -116,15 +116,6 @@ def _loop_near(v, loops, centre, radius):
     return None
 
 
-def _adjacency(f, n):
-    e, _ = edges_with_counts(f)
-    both = np.concatenate([e, e[:, ::-1]])
-    order = np.argsort(both[:, 0], kind="stable")
-    both = both[order]
-    start = np.searchsorted(both[:, 0], np.arange(n + 1))
-    return start, both[:, 1]
-
-
 def _concavity(v, f, start, nbr):
     """(n,) how far a vertex lies below its neighbours' mean along its outward normal, in local edge lengths
     (positive in a groove), averaged once over the 1-ring to calm scan noise."""
@@ -176,7 +167,7 @@ def _dijkstra(src, dst, allowed, start, nbr, v, factor):
 def _lip_path(v, f, lm, axes, origin, half, lip_line):
     """Vertex path from the right lip corner to the left along the lip contact line (see the module docstring)."""
     q = (v - origin) @ axes.T
-    start, nbr = _adjacency(f, len(v))
+    start, nbr = vertex_rings(len(v), edges_with_counts(f)[0])
     upper = (lm["upper_lip"] - origin) @ axes.T
     lower = (lm["lower_lip"] - origin) @ axes.T
     s = np.clip(q[:, 0] / half, -1.0, 1.0)

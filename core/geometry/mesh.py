@@ -62,6 +62,15 @@ def edges_with_counts(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return uniq, counts
 
 
+def vertex_rings(n: int, edges: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The vertices' edge neighbours as CSR: ptr (n + 1,) int64 and nbr (2k,) int64, vertex i's neighbours being
+    nbr[ptr[i]:ptr[i + 1]]. edges: (k, 2) int, each undirected edge once (edges_with_counts)."""
+    e = np.asarray(edges, np.int64).reshape(-1, 2)
+    both = np.concatenate([e, e[:, ::-1]])
+    both = both[np.argsort(both[:, 0], kind="stable")]
+    return np.searchsorted(both[:, 0], np.arange(n + 1)).astype(np.int64), both[:, 1].copy()
+
+
 def edge_lengths(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(k,) lengths of the unique edges, metres."""
     e, _ = edges_with_counts(faces)

@@ -39,7 +39,7 @@ from numpy.typing import ArrayLike
 
 from ..errors import MimeticError
 from ..geometry.edge_paths import edge_distances
-from ..geometry.mesh import edges_with_counts, face_normals, vertex_normals
+from ..geometry.mesh import edges_with_counts, face_normals, vertex_normals, vertex_rings
 
 if TYPE_CHECKING:
     from ..anatomy.head import Head
@@ -294,15 +294,6 @@ def _edge_stiffness(vertices, faces, edges, face_area, material):
     return material.membrane * np.clip(factor, 0.0, material.max_edge_factor)
 
 
-def _adjacency(n, edges):
-    both = np.concatenate([edges, edges[:, ::-1]])
-    order = np.argsort(both[:, 0], kind="stable")
-    both = both[order]
-    ptr = np.zeros(n + 1, np.int64)
-    np.add.at(ptr, both[:, 0] + 1, 1)
-    return np.cumsum(ptr), both[:, 1].astype(np.int64)
-
-
 def _welds(vertices, edges, simulated, tol):
     """Pairs (w, 2) of distinct simulated vertices closer than tol and not already joined by an edge."""
     if len(vertices) < 2:
@@ -545,7 +536,7 @@ def build_network(head: "Head", material: Material | None = None) -> SkinNetwork
     walled = simulated & ~inside & (np.linalg.norm(normal, axis=1) > 0.5)
     gap = np.where(walled, gap, NO_WALL_GAP)
     normal[~walled] = 0.0
-    ring_ptr, ring_nbr = _adjacency(n, edges)
+    ring_ptr, ring_nbr = vertex_rings(n, edges)
     added = _mass_scaling(mass, springs, stiffness, tissue_stiffness + shear_stiffness + material.muscle_stiffness,
                           simulated, material)
     if added.any():

@@ -20,6 +20,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ..errors import MimeticError
+from ..geometry.mesh import edges_with_counts, vertex_rings
 from .calibration import PhotoCamera
 from .visibility import visible_vertices
 
@@ -39,16 +40,6 @@ photos were level), per_photo [{photo: name, vertices: count}] in the cameras' o
     score: np.ndarray
     grown: np.ndarray
     report: dict
-
-
-def _rings(faces, n):
-    """CSR vertex adjacency (ptr (n + 1,), nbr) of a triangle mesh."""
-    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    e = np.unique(np.sort(e, axis=1), axis=0)
-    both = np.concatenate([e, e[:, ::-1]])
-    both = both[np.argsort(both[:, 0], kind="stable")]
-    ptr = np.searchsorted(both[:, 0], np.arange(n + 1))
-    return ptr, both[:, 1]
 
 
 def bind_vertices(vertices: npt.ArrayLike, faces: npt.ArrayLike, normals: npt.ArrayLike,
@@ -77,7 +68,7 @@ def bind_vertices(vertices: npt.ArrayLike, faces: npt.ArrayLike, normals: npt.Ar
     uv = np.full((n, 2), np.nan)
     bound = photo >= 0
     uv[bound] = uv_all[photo[bound], np.nonzero(bound)[0]]
-    ptr, nbr = _rings(F, n)
+    ptr, nbr = vertex_rings(n, edges_with_counts(F)[0])
     valid = score > 0
     rng = np.random.default_rng(seed)
     grown = np.zeros(n, bool)

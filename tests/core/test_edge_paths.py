@@ -7,17 +7,8 @@ import pytest
 
 from mimetic.core.geometry import edge_paths
 from mimetic.core.geometry.edge_paths import edge_distances
-from mimetic.core.geometry.mesh import edges_with_counts
+from mimetic.core.geometry.mesh import edges_with_counts, vertex_rings
 from tests.blender.conftest import icosphere
-
-
-def _csr(n, edges):
-    a = np.concatenate([edges[:, 0], edges[:, 1]])
-    b = np.concatenate([edges[:, 1], edges[:, 0]])
-    order = np.argsort(a, kind="stable")
-    ptr = np.zeros(n + 1, np.int64)
-    np.add.at(ptr, a + 1, 1)
-    return np.cumsum(ptr), b[order].astype(np.int64)
 
 
 def _plain(v, edges, seeds, limit):
@@ -47,7 +38,7 @@ def test_distances_along_edges_match_a_plain_dijkstra(kernel, monkeypatch):
     v, f = icosphere(3, 0.1)
     v = v * np.random.default_rng(2).uniform(0.9, 1.1, (len(v), 1))       # uneven edge lengths
     edges = np.asarray(edges_with_counts(np.asarray(f))[0], np.int64)
-    ptr, nbr = _csr(len(v), edges)
+    ptr, nbr = vertex_rings(len(v), edges)
     monkeypatch.setattr(edge_paths, "KERNEL_FROM", 0 if kernel else 10 ** 9)
     seeds = np.array([0, 17, 200])
     for limit in (0.03, 0.08, np.inf):
