@@ -9,8 +9,9 @@ importing this module costs only numpy.
 
 import math
 import os
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -57,8 +58,9 @@ class TriangleBvh(NamedTuple):
 _kernel = LazyKernels(globals())
 
 
-def _run_in_threads(kernel, n, *args):
-    """Call kernel(lo, hi, *args) over [0, n) in a few contiguous chunks on threads (the kernels release the GIL)."""
+def run_in_threads(kernel: Callable[..., Any], n: int, *args: Any) -> None:
+    """Call kernel(lo, hi, *args) over [0, n) in a few contiguous chunks on threads (core.jit's kernels release the
+    GIL); each chunk must write only its own part of the outputs."""
     workers = max(1, min(os.cpu_count() or 1, 8, n // _MIN_CHUNK))
     if workers == 1:
         kernel(0, n, *args)
@@ -558,7 +560,7 @@ def closest_points(vertices: npt.ArrayLike, faces: npt.ArrayLike, points: npt.Ar
         return closest, d2, face
     bvh = build_bvh(v, f) if bvh is None else bvh
     _kernel.compile()
-    _run_in_threads(_closest_kernel, q, v, f, bvh.order, bvh.lo, bvh.hi, bvh.left, bvh.start, bvh.count, bvh.depth,
+    run_in_threads(_closest_kernel, q, v, f, bvh.order, bvh.lo, bvh.hi, bvh.left, bvh.start, bvh.count, bvh.depth,
                     p, closest, d2, face)
     return closest, np.sqrt(d2), face
 
@@ -586,7 +588,7 @@ def ray_hits(vertices: npt.ArrayLike, faces: npt.ArrayLike, origins: npt.ArrayLi
         return t, face
     bvh = build_bvh(v, f) if bvh is None else bvh
     _kernel.compile()
-    _run_in_threads(_ray_kernel, q, v, f, bvh.order, bvh.lo, bvh.hi, bvh.left, bvh.start, bvh.count, bvh.depth,
+    run_in_threads(_ray_kernel, q, v, f, bvh.order, bvh.lo, bvh.hi, bvh.left, bvh.start, bvh.count, bvh.depth,
                     o, d, float(t_min), float(t_max), t, face)
     return t, face
 
@@ -623,7 +625,7 @@ def winding_numbers(vertices: npt.ArrayLike, faces: npt.ArrayLike, points: npt.A
     if boundaries is None:
         boundaries = _node_boundaries(v, f, bvh.order, bvh.left, bvh.start, bvh.count)
     bstart, bcount, bedges, bcentre = boundaries
-    _run_in_threads(_winding_kernel, len(p), v, f, bvh.order, bvh.lo, bvh.hi, bvh.left, bvh.start, bvh.count,
+    run_in_threads(_winding_kernel, len(p), v, f, bvh.order, bvh.lo, bvh.hi, bvh.left, bvh.start, bvh.count,
                     bvh.depth, bstart, bcount, bedges, bcentre, p, out)
     return out
 

@@ -91,9 +91,14 @@ def visible_vertices(vertices: npt.ArrayLike, faces: npt.ArrayLike, normals: npt
     if len(idx) == 0:
         return out
     px = np.clip((uv[idx] * scale).astype(np.int64), 0, [buf.shape[1] - 1, buf.shape[0] - 1])
-    # Metres per raster pixel at the vertex's depth, and the depth a surface at its slant spans over SLANT_PIXELS.
-    footprint = z[idx] / (camera.focal_px * scale)
-    slant = np.sqrt(np.maximum(1.0 - cos[idx] ** 2, 0.0)) / np.maximum(cos[idx], MIN_COSINE)
-    tol = DEPTH_TOLERANCE_M + SLANT_PIXELS * footprint * slant
-    out[idx] = z[idx] <= buf[px[:, 1], px[:, 0]] + tol
+    out[idx] = z[idx] <= buf[px[:, 1], px[:, 0]] + depth_tolerance(z[idx], cos[idx], camera.focal_px * scale)
     return out
+
+
+def depth_tolerance(z: np.ndarray, cos: np.ndarray, raster_focal_px: float) -> np.ndarray:
+    """How much deeper than the z-buffer (m, shape of z) a point at depth z (m) whose surface makes cosine `cos`
+    with the line of sight may lie and still count as seen: DEPTH_TOLERANCE_M plus the depth a surface at that slant
+    spans over SLANT_PIXELS raster pixels (raster_focal_px: the focal length in raster pixels)."""
+    footprint = z / raster_focal_px                        # metres per raster pixel at that depth
+    slant = np.sqrt(np.maximum(1.0 - cos ** 2, 0.0)) / np.maximum(cos, MIN_COSINE)
+    return DEPTH_TOLERANCE_M + SLANT_PIXELS * footprint * slant
