@@ -47,13 +47,17 @@ import numpy.typing as npt
 from ..errors import MimeticError
 from ..geometry.cage import face_adjacency
 from ..geometry.cleanup import _label_links
-from ..geometry.mesh import boundary_loops, edges_with_counts
+from ..geometry.mesh import boundary_loops, edges_with_counts, vertex_rings
 from ..jit import LazyKernels
 
 _kernel = LazyKernels(globals())
 
 # Score bias of the front direction (the face keeps the cheeks and the nose sides).
 FRONT_BIAS = 0.15
+# Faces whose normal is within acos(UNDER_COSINE) of straight down are under, whatever their position.
+UNDER_COSINE = 0.5
+# ... and lie farther behind the most frontal point than this share of the median horizontal radius.
+UNDER_DEPTH = 0.3
 # A region below this share of its component's area is merged into a neighbour.
 SMALL_CHART = 0.02
 # A chart whose second-longest boundary loop exceeds this share of the longest is a tube and is cut.
@@ -66,7 +70,8 @@ MAX_ROUNDS = 12
 CG_TOLERANCE = 1e-10
 CG_MAX_ITERATIONS = 20000
 TINY_UV = 1e-7
-LABEL_SMOOTHING_PASSES = 3
+UNTANGLE_PASSES = 20
+LABEL_SMOOTHING_PASSES = 10
 
 
 class UvLayout(NamedTuple):
@@ -261,6 +266,7 @@ def _segment(V, F, adj, area, front, up):
     comp = _regions(adj, np.zeros(m, np.int64))
     # The blend of normal and horizontal offset, per component (each about its own vertical axis).
     blend = normal.copy()
+    depth = np.zeros(m)
     for c in range(int(comp.max()) + 1):
         sel = comp == c
         pts = V[np.unique(F[sel])]
@@ -269,6 +275,8 @@ def _segment(V, F, adj, area, front, up):
         off -= (off @ up)[:, None] * up
         radius = float(np.median(np.linalg.norm(pts - centre - ((pts - centre) @ up)[:, None] * up, axis=1)))
         if radius > 0:
+            ahead = cen[sel] @ front
+            depth[sel] = (ahead.max() - ahead) / radius
             off /= radius
             length = np.linalg.norm(off, axis=1, keepdims=True)
             off /= np.maximum(length, 1.0)
@@ -277,6 +285,9 @@ def _segment(V, F, adj, area, front, up):
     score = blend @ axes.T
     score[:, 0] += FRONT_BIAS * np.linalg.norm(blend, axis=1)
     label = np.argmax(score, axis=1)
+    # What faces down well behind the front (the underside of the chin and jaw, not the lower lip) is under: the
+    # face's seam runs under the chin.
+    label[(normal @ up < -UNDER_COSINE) & (depth > UNDER_DEPTH)] = 5
     for _ in range(LABEL_SMOOTHING_PASSES):
         nb = np.where(adj >= 0, label[np.maximum(adj, 0)], -1)
         new = label.copy()
@@ -288,6 +299,11 @@ def _segment(V, F, adj, area, front, up):
         label = new
     chart = _regions(adj, label)
     chart = _merge_small(V, F, adj, area, chart, comp)
+    # Neighbours that face the same way once the specks are gone are one chart (the lower lip and chin rejoin the
+    # face through the lip corners).
+    n = int(chart.max()) + 1
+    dominant = np.argmax(np.bincount(chart * 6 + label, weights=area, minlength=6 * n).reshape(n, 6), axis=1)
+    chart = _merge_small(V, F, adj, area, _regions(adj, dominant[chart]), comp)
     # The face: the region holding the most frontal face of the largest component.
     big = comp == np.argmax(np.bincount(comp, weights=area))
     seed = np.flatnonzero(big)[np.argmax(cen[big] @ front)]
@@ -338,6 +354,22 @@ def _merge_small(V, F, adj, area, chart, comp):
             if np.array_equal(nxt, target):
                 break
             target = nxt
+        chart = np.unique(target[chart], return_inverse=True)[1].ravel().astype(np.int64)
+    # An island whose whole border is with one chart (the mouth bag inside the lips, an eye socket) fills that
+    # chart's hole, whatever its size: the lips and the mouth's interior stay in one piece.
+    for _ in range(8):
+        pairs, length = _shared_borders(V, F, adj, chart)
+        if len(pairs) == 0:
+            break
+        n = int(chart.max()) + 1
+        neighbours = np.bincount(pairs[:, 0], minlength=n)
+        a = np.bincount(chart, weights=area, minlength=n)
+        p, q = pairs[:, 0], pairs[:, 1]
+        enclosed = (neighbours[p] == 1) & (a[p] < a[q])
+        if not enclosed.any():
+            break
+        target = np.arange(n)
+        target[p[enclosed]] = q[enclosed]
         chart = np.unique(target[chart], return_inverse=True)[1].ravel().astype(np.int64)
     return chart
 
@@ -490,7 +522,30 @@ def _lscm(V, F, chart, faces):
     sol = x0.copy()
     sol[free] = xf
     sol = sol.reshape(nv, 2)
+    _untangle(sol, local)
     return sol[local]
+
+
+def _untangle(uv, tri):
+    """Local repair of LSCM's rare fold-overs (obtuse slivers where the surface bends sharply): the vertices of
+    flipped triangles move, in turns, to the mean of their neighbours (one Tutte step, Tutte 1963, valid wherever
+    the ring is star-shaped about its mean), the set growing by the vertices of triangles still flipped.
+    uv: (nv, 2) float64, updated. tri: (k, 3) int64 local corners."""
+    area = _uv_area(uv[tri])
+    if not (area <= 0.0).any():
+        return
+    edges, _ = edges_with_counts(tri)
+    ptr, nbr = vertex_rings(len(uv), edges)
+    moving = np.zeros(len(uv), bool)
+    for _ in range(UNTANGLE_PASSES):
+        bad = _uv_area(uv[tri]) <= 0.0
+        if not bad.any():
+            return
+        moving[tri[bad].ravel()] = True
+        for v in np.flatnonzero(moving):
+            ring = nbr[ptr[v]:ptr[v + 1]]
+            if len(ring):
+                uv[v] = uv[ring].mean(axis=0)
 
 
 # ---------------------------------------------------------------------------------------------------- packing
@@ -633,6 +688,9 @@ def _pack(uv, chart, scale, resolution, margin_px):
         if abs(target - sigma) <= 1e-3 * sigma:
             break
         sigma = target
+    if best is None:
+        raise MimeticError(f"unwrap: {n} charts cannot be {margin_px:g} texels apart in a {resolution}² texture; "
+                           f"raise the resolution or lower the margin")
     final, pad, pos, turned = best
     result = np.empty_like(out)
     for c in range(n):
