@@ -52,6 +52,10 @@ from ..jit import LazyKernels
 
 _kernel = LazyKernels(globals())
 
+# The head frame's forward and up (read only).
+FRONT = np.array([0.0, -1.0, 0.0])
+UP = np.array([0.0, 0.0, 1.0])
+
 # Score bias of the front direction (the face keeps the cheeks and the nose sides).
 FRONT_BIAS = 0.15
 # Faces whose normal is within acos(UNDER_COSINE) of straight down are under, whatever their position.
@@ -59,7 +63,9 @@ UNDER_COSINE = 0.5
 # ... and lie farther behind the most frontal point than this share of the median horizontal radius.
 UNDER_DEPTH = 0.3
 # A region below this share of its component's area is merged into a neighbour.
-SMALL_CHART = 0.02
+SMALL_CHART = 0.01
+# The face chart takes in enclosed pieces smaller than this share of it.
+ENCLOSED_SHARE = 0.5
 # A chart whose second-longest boundary loop exceeds this share of the longest is a tube and is cut.
 TUBE_RATIO = 0.5
 # Degenerate face: twice-area below this share of the median twice-area.
@@ -307,10 +313,28 @@ def _segment(V, F, adj, area, front, up):
     # The face: the region holding the most frontal face of the largest component.
     big = comp == np.argmax(np.bincount(comp, weights=area))
     seed = np.flatnonzero(big)[np.argmax(cen[big] @ front)]
-    face_region = (chart == chart[seed]) & (label[seed] == 0) if label[seed] == 0 else np.zeros(m, bool)
-    if not face_region.any():
-        face_region = chart == chart[seed]
-    return chart, face_region
+    chart = _fill_enclosed(V, F, adj, area, chart, int(chart[seed]))
+    return chart, chart == chart[seed]
+
+
+def _fill_enclosed(V, F, adj, area, chart, face):
+    """The face chart takes in whatever it encloses (the mouth bag and eye sockets of a closed scan, however many
+    directions they face): the pieces of the rest that border nothing but the face chart and are smaller than it."""
+    outside = chart != face
+    piece = _regions(adj, np.where(outside, 0, -1 - np.arange(len(chart))))
+    pairs, _ = _shared_borders(V, F, adj, piece)
+    if len(pairs) == 0:
+        return chart
+    face_piece = int(piece[np.flatnonzero(~outside)[0]]) if (~outside).any() else -1
+    n = int(piece.max()) + 1
+    others = np.bincount(pairs[pairs[:, 1] != face_piece, 0], minlength=n)
+    touches = np.bincount(pairs[pairs[:, 1] == face_piece, 0], minlength=n)
+    a = np.bincount(piece, weights=area, minlength=n)
+    face_area = float(area[~outside].sum())
+    fill = (others == 0) & (touches > 0) & (a < ENCLOSED_SHARE * face_area)
+    out = chart.copy()
+    out[fill[piece] & outside] = face
+    return np.unique(out, return_inverse=True)[1].ravel().astype(np.int64)
 
 
 def _shared_borders(V, F, adj, chart):
@@ -606,7 +630,7 @@ def _skyline(sizes, width):
                 if x0 + w > width * (1 + 1e-12):
                     break
                 top = 0.0
-                for x, sw, y in sky[j:]:
+                for x, _, y in sky[j:]:
                     if x >= x0 + w:
                         break
                     top = max(top, y)
@@ -728,8 +752,8 @@ def _uv_area(uv):
 # ------------------------------------------------------------------------------------------------------- public
 
 def unwrap(vertices: npt.ArrayLike, faces: npt.ArrayLike, *, resolution: int = 2048, margin_px: float = 4.0,
-           face_boost: float = 2.0, front: npt.ArrayLike = np.array([0, -1, 0]),
-           up: npt.ArrayLike = np.array([0, 0, 1])) -> UvLayout:
+           face_boost: float = 2.0, front: npt.ArrayLike = FRONT,
+           up: npt.ArrayLike = UP) -> UvLayout:
     """A UV layout for a head (or any) mesh: charts, LSCM, packing (see the module doc).
 
     vertices: (n, 3) float64, metres, head frame (+Z up, -Y forward). faces: (m, 3) int, counter-clockwise seen

@@ -51,7 +51,8 @@ def texels_covered_twice(uv, resolution):
         if (hi < lo).any():
             continue
         xs, ys = np.meshgrid(np.arange(lo[0], hi[0] + 1) + 0.5, np.arange(lo[1], hi[1] + 1) + 0.5, indexing="ij")
-        s = np.sign((tri[1, 0] - tri[0, 0]) * (tri[2, 1] - tri[0, 1]) - (tri[2, 0] - tri[0, 0]) * (tri[1, 1] - tri[0, 1]))
+        s = np.sign((tri[1, 0] - tri[0, 0]) * (tri[2, 1] - tri[0, 1])
+                    - (tri[2, 0] - tri[0, 0]) * (tri[1, 1] - tri[0, 1]))
         inside = np.ones(xs.shape, bool)
         for k in range(3):
             a, b = tri[k], tri[(k + 1) % 3]
