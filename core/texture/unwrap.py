@@ -294,15 +294,7 @@ def _segment(V, F, adj, area, front, up):
     # What faces down well behind the front (the underside of the chin and jaw, not the lower lip) is under: the
     # face's seam runs under the chin.
     label[(normal @ up < -UNDER_COSINE) & (depth > UNDER_DEPTH)] = 5
-    for _ in range(LABEL_SMOOTHING_PASSES):
-        nb = np.where(adj >= 0, label[np.maximum(adj, 0)], -1)
-        new = label.copy()
-        for p, q in ((0, 1), (1, 2), (0, 2)):
-            agree = (nb[:, p] == nb[:, q]) & (nb[:, p] >= 0) & (nb[:, p] != label)
-            new[agree] = nb[agree, p]
-        if np.array_equal(new, label):
-            break
-        label = new
+    label = _majority(adj, label)
     chart = _regions(adj, label)
     chart = _merge_small(V, F, adj, area, chart, comp)
     # Neighbours that face the same way once the specks are gone are one chart (the lower lip and chin rejoin the
@@ -314,7 +306,24 @@ def _segment(V, F, adj, area, front, up):
     big = comp == np.argmax(np.bincount(comp, weights=area))
     seed = np.flatnonzero(big)[np.argmax(cen[big] @ front)]
     chart = _fill_enclosed(V, F, adj, area, chart, int(chart[seed]))
+    # The charts' borders straightened the same way (a tooth of one face is a seam twice as long as needed).
+    chart = _regions(adj, _majority(adj, chart))
+    chart = _merge_small(V, F, adj, area, chart, comp)
     return chart, chart == chart[seed]
+
+
+def _majority(adj, label):
+    """Labels (m,) where two edge neighbours of a face agree on another label taken over, a few passes."""
+    for _ in range(LABEL_SMOOTHING_PASSES):
+        nb = np.where(adj >= 0, label[np.maximum(adj, 0)], -1)
+        new = label.copy()
+        for p, q in ((0, 1), (1, 2), (0, 2)):
+            agree = (nb[:, p] == nb[:, q]) & (nb[:, p] >= 0) & (nb[:, p] != label)
+            new[agree] = nb[agree, p]
+        if np.array_equal(new, label):
+            break
+        label = new
+    return label
 
 
 def _fill_enclosed(V, F, adj, area, chart, face):
@@ -612,8 +621,9 @@ def _min_box_rotation(P):
     return float(ang[np.argmin(areas)])
 
 
-def _skyline(sizes, width):
-    """Bottom-left skyline packing of boxes (k, 2) into a strip of the given width, each either way round.
+def _skyline(sizes, width, can_turn):
+    """Bottom-left skyline packing of boxes (k, 2) into a strip of the given width, each either way round where
+    can_turn (k,) bool.
     Returns (positions (k, 2) lower-left corners, turned (k,) bool, used width, height)."""
     order = np.argsort(-np.max(sizes, axis=1), kind="stable")
     sky = [(0.0, width, 0.0)]           # segments (x, w, y)
@@ -621,7 +631,7 @@ def _skyline(sizes, width):
     turned = np.zeros(len(sizes), bool)
     for i in order:
         best = None
-        for t in (False, True):
+        for t in ((False, True) if can_turn[i] else (False,)):
             w, h = (sizes[i, 1], sizes[i, 0]) if t else (sizes[i, 0], sizes[i, 1])
             if w > width * (1 + 1e-12):
                 continue
@@ -664,8 +674,10 @@ def _skyline(sizes, width):
     return pos, turned, float(ends[:, 0].max()), float(ends[:, 1].max())
 
 
-def _pack(uv, chart, scale, resolution, margin_px):
-    """Charts' UV (k, 3, 2) scaled by scale[chart], turned to their minimum boxes and packed into [0, 1]²."""
+def _pack(uv, chart, scale, resolution, margin_px, height, upright):
+    """Charts' UV (k, 3, 2) scaled by scale[chart], turned to their minimum boxes and packed into [0, 1]².
+    height: (k, 3) the corners' height along the head's up; each box is turned by quarter turns so that up points
+    to +v as nearly as it can, and the charts marked upright (n,) bool (the face) keep that way in the packing."""
     n = int(chart.max()) + 1
     boxes = np.zeros((n, 2))
     lows = np.zeros((n, 2))
@@ -675,6 +687,14 @@ def _pack(uv, chart, scale, resolution, margin_px):
         sel = chart == c
         pts = out[sel].reshape(-1, 2)
         a = _min_box_rotation(pts)
+        R = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+        q = pts @ R.T
+        # The direction of increasing height in the box: least squares h ≈ g·q + c.
+        A = np.c_[q, np.ones(len(q))]
+        g = np.linalg.lstsq(A, height[sel].ravel(), rcond=None)[0][:2]
+        # A quarter turn k takes g to angle atan2(g) + k π/2; the best brings it nearest +v (π/2).
+        k = int(np.round((np.pi / 2 - np.arctan2(g[1], g[0])) / (np.pi / 2))) % 4 if np.any(g) else 0
+        a += k * np.pi / 2
         R = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
         q = pts @ R.T
         rot[c] = a
@@ -695,7 +715,7 @@ def _pack(uv, chart, scale, resolution, margin_px):
         result = None
         for f in (0.9, 1.0, 1.1, 1.25, 1.5, 2.0):
             width = max(side * f, float(sizes.max()))
-            pos, turned, used_w, used_h = _skyline(sizes, width)
+            pos, turned, used_w, used_h = _skyline(sizes, width, ~upright)
             extent = max(used_w, used_h)
             if result is None or extent < result[0]:
                 result = (extent, pos, turned)
@@ -792,7 +812,7 @@ def unwrap(vertices: npt.ArrayLike, faces: npt.ArrayLike, *, resolution: int = 2
         adj = _adjacency(G)
         chart, face_region = _segment(V, G, adj, area, fr, upv)
         guv, chart, rounds, overlap = _flatten_and_pack(V, G, adj, area, chart, face_region, resolution, margin_px,
-                                                        face_boost)
+                                                        face_boost, upv)
         uv[gi] = guv
         chart_all[gi] = chart
         report.update(_measures(V, G, area, guv, chart, face_region, adj))
@@ -831,10 +851,11 @@ def _place_degenerate(F, good, uv, chart_all, bad):
         chart_all[f] = c
 
 
-def _flatten_and_pack(V, G, adj, area, chart, face_region, resolution, margin_px, face_boost):
+def _flatten_and_pack(V, G, adj, area, chart, face_region, resolution, margin_px, face_boost, up):
     """Rounds of disk checks, LSCM, flip and overlap repairs, packing. Returns (uv (k, 3, 2), chart (k,), rounds,
     overlapping texels)."""
     k = len(G)
+    height = V[G] @ up
     flat = np.zeros((k, 3, 2))
     dirty = np.ones(k, bool)
     tried = set()               # charts (by a face of theirs) that already gave up rings once
@@ -871,7 +892,7 @@ def _flatten_and_pack(V, G, adj, area, chart, face_region, resolution, margin_px
             in_face = np.bincount(chart, weights=area * face_region, minlength=n) > 0.5 * a3
             boost = np.where(in_face, face_boost, 1.0)
             scale = boost * np.sqrt(a3 / np.maximum(auv, 1e-300))
-            packed = _pack(flat, chart, scale, resolution, margin_px)
+            packed = _pack(flat, chart, scale, resolution, margin_px, height, in_face)
             overlap, hit = _raster_kernel(packed, resolution)
             if overlap == 0:
                 return packed, chart, rounds, 0
@@ -896,7 +917,7 @@ def _flatten_and_pack(V, G, adj, area, chart, face_region, resolution, margin_px
     auv = np.bincount(chart, weights=uva, minlength=n)
     in_face = np.bincount(chart, weights=area * face_region, minlength=n) > 0.5 * a3
     scale = np.where(in_face, face_boost, 1.0) * np.sqrt(a3 / np.maximum(auv, 1e-300))
-    packed = _pack(flat, chart, scale, resolution, margin_px)
+    packed = _pack(flat, chart, scale, resolution, margin_px, height, in_face)
     overlap, _ = _raster_kernel(packed, resolution)
     return packed, chart, MAX_ROUNDS, int(overlap)
 
