@@ -41,11 +41,13 @@ def signed_areas(uv):
                   - (uv[:, 2, 0] - uv[:, 0, 0]) * (uv[:, 1, 1] - uv[:, 0, 1]))
 
 
-def texels_covered_twice(uv, resolution):
-    """Brute force: every UV triangle rasterised (texel centres strictly inside) into a resolution² count image;
-    the number of texels counted more than once."""
+def rasterise(uv, resolution, chart=None):
+    """Brute force: every UV triangle rasterised (texel centres strictly inside) into resolution² images: how many
+    triangles cover each texel, and the chart of the last one (-1 where none)."""
     count = np.zeros((resolution, resolution), np.int32)
-    for tri in uv * resolution:
+    label = np.full((resolution, resolution), -1, np.int64)
+    chart = np.zeros(len(uv), np.int64) if chart is None else chart
+    for tri, c in zip(uv * resolution, chart):
         lo = np.maximum(np.floor(tri.min(axis=0) - 0.5).astype(int), 0)
         hi = np.minimum(np.ceil(tri.max(axis=0) - 0.5).astype(int), resolution - 1)
         if (hi < lo).any():
@@ -58,7 +60,24 @@ def texels_covered_twice(uv, resolution):
             a, b = tri[k], tri[(k + 1) % 3]
             inside &= s * ((b[0] - a[0]) * (ys - a[1]) - (b[1] - a[1]) * (xs - a[0])) > 0
         count[ys[inside].astype(int), xs[inside].astype(int)] += 1
-    return int((count > 1).sum())
+        label[ys[inside].astype(int), xs[inside].astype(int)] = c
+    return count, label
+
+
+def texels_covered_twice(uv, resolution):
+    return int((rasterise(uv, resolution)[0] > 1).sum())
+
+
+def charts_closer_than(uv, chart, resolution, texels):
+    """Texel pairs within `texels` (Chebyshev) of each other that belong to two different charts."""
+    _, label = rasterise(uv, resolution, chart)
+    padded = np.pad(label, texels, constant_values=-1)
+    bad = 0
+    for dx in range(-texels, texels + 1):
+        for dy in range(-texels, texels + 1):
+            other = padded[texels + dy:texels + dy + resolution, texels + dx:texels + dx + resolution]
+            bad += int(((label >= 0) & (other >= 0) & (label != other)).sum())
+    return bad
 
 
 def seam_edges(faces, chart):
@@ -206,6 +225,56 @@ def test_closed_non_head_shapes_get_valid_layouts(shape):
         assert layout.report["angle_distortion"]["p95_deg"] < 1e-6
 
 
+def tube(segments=24, rings=6, radius=0.05, length=0.1):
+    """An open cylinder along Z (two boundary loops), faces counter-clockwise from outside."""
+    t = np.linspace(0, 2 * np.pi, segments, endpoint=False)
+    z = np.linspace(0, length, rings + 1)
+    V = np.array([[radius * np.cos(a), radius * np.sin(a), h] for h in z for a in t])
+    F = []
+    for r in range(rings):
+        for k in range(segments):
+            a, b = r * segments + k, r * segments + (k + 1) % segments
+            F += [[a, b, b + segments], [a, b + segments, a + segments]]
+    return V, np.array(F)
+
+
+def test_only_disks_are_flattened_and_the_rest_is_cut():
+    P, F = grid(6, 6)
+    V = np.c_[P * 0.1, np.zeros(len(P))]
+    assert unwrap_module._is_disk(V, F)
+    # A disk with one small hole (the centre quad's two triangles removed) is fine; a tube or a sphere is not.
+    centre = np.flatnonzero(np.all(np.abs(V[F].mean(axis=1)[:, :2] - 0.05) < 0.012, axis=1))
+    assert len(centre) >= 2 and unwrap_module._is_disk(V, np.delete(F, centre, axis=0))
+    Vt, Ft = tube()
+    assert not unwrap_module._is_disk(Vt, Ft)
+    Vs, Fs = geodesic_sphere(3)
+    assert not unwrap_module._is_disk(Vs, Fs)
+    # Forced into one chart, the tube and the sphere are cut until every piece is a disk, then laid out cleanly.
+    for Vx, Fx in ((Vt, Ft), (Vs * 0.1, Fs)):
+        Fx = np.asarray(Fx, np.int64)
+        area = 0.5 * np.linalg.norm(np.cross(Vx[Fx[:, 1]] - Vx[Fx[:, 0]], Vx[Fx[:, 2]] - Vx[Fx[:, 0]]), axis=1)
+        adj = unwrap_module._adjacency(Fx)
+        uv, chart, _, overlap = unwrap_module._flatten_and_pack(
+            Vx, Fx, adj, area, np.zeros(len(Fx), np.int64), np.zeros(len(Fx), bool), 512, 4.0, 1.0,
+            np.array([0.0, 0.0, 1.0]))
+        assert chart.max() >= 1 and overlap == 0
+        assert (signed_areas(uv) > 0).all() and texels_covered_twice(uv, 512) == 0
+        for c in range(chart.max() + 1):
+            assert unwrap_module._is_disk(Vx, Fx[chart == c])
+
+
+def test_separate_components_and_flipped_faces():
+    V1, F1 = geodesic_sphere(4)
+    V2, F2 = tube()
+    V = np.vstack([V1 * 0.05, V2 + [0.3, 0, 0]])
+    F = np.vstack([F1, F2 + len(V1)])
+    F[5] = F[5, ::-1]           # one face wound the wrong way: its edges are seams, its UV its own
+    layout = unwrap(V, F, resolution=1024)
+    check_layout(V, F, layout, 1024)
+    assert len(set(layout.chart[:len(F1)]) & set(layout.chart[len(F1):])) == 0
+    assert np.sum(layout.chart == layout.chart[5]) == 1
+
+
 def test_degenerate_inputs_get_a_layout_or_a_clear_error():
     empty = unwrap(np.zeros((0, 3)), np.zeros((0, 3), int))
     assert empty.uv.shape == (0, 3, 2) and empty.report["charts"] == 0
@@ -255,6 +324,9 @@ def check_head(V, F, landmarks, resolution=2048):
     region = np.concatenate(samples)
     d = np.linalg.norm(mid[:, None] - region[None], axis=2).min(axis=1) if len(mid) else np.zeros(0)
     assert (d > FEATURE_RADIUS_M).all(), f"{int((d <= FEATURE_RADIUS_M).sum())} seam edges on the eyes/nose/mouth"
+    # Charts 4 texels apart: no two texels of different charts within 2 texels of each other (a texel centre
+    # strictly inside a triangle is within half a texel's diagonal of its chart).
+    assert charts_closer_than(layout.uv, layout.chart, resolution, 2) == 0
     rep = layout.report
     assert rep["face_texel_density_ratio"] >= 1.5
     assert rep["angle_distortion"]["median_deg"] < 3.0
@@ -263,6 +335,12 @@ def check_head(V, F, landmarks, resolution=2048):
     from mimetic.core.geometry.proximity import closest_points
     face_of = closest_points(V, F, region)[2]
     assert len(np.unique(layout.chart[face_of])) == 1
+    # The face stands upright in the texture: the eyes above the mouth in v, and left/right not mirrored (the
+    # subject's left eye, +X, to the right in u as seen from the front).
+    v_of = {k: layout.uv[closest_points(V, F, landmarks[k][None])[2][0]].mean(axis=0) for k in FACE_FEATURES
+            if k in landmarks}
+    assert v_of["eye_inner_L"][1] > v_of["upper_lip"][1] and v_of["eye_inner_R"][1] > v_of["lower_lip"][1]
+    assert v_of["eye_outer_L"][0] > v_of["eye_outer_R"][0]
     return layout
 
 
