@@ -4,16 +4,19 @@ by least-squares conformal maps, packed into the unit square with the face given
 Method.
 1. Charts. Degenerate faces (repeated vertex, or twice-area below 1e-8 of the median) are set aside. Each remaining
    face gets one of six directions of the head frame (front, back, the two sides, crown, under) by the largest
-   component of a blend of its normal and its horizontal offset from the vertical axis through the mesh's bounding-box
-   centre (offset / median horizontal radius, at most 1): the offset keeps the sides of the nose, the lips and the
-   mouth's interior with the front, the normal puts the crown and the underside of the chin apart, so the face
-   chart's border runs in front of the ears, over the forehead and under the jaw. The front gets a small bias
-   (FRONT_BIAS) so that the face keeps the cheeks. Labels are smoothed by a majority of edge neighbours, and the
-   regions are the connected pieces of a label across edges shared by exactly two consistently oriented faces (a
-   non-manifold or orientation-flipping edge is always a seam). A region smaller than SMALL_CHART of its component's
-   area (inner mouth bag, nostrils, ear folds, a scan's specks) is merged into the larger neighbour it shares the
-   longest border with. The face chart is the region holding the most frontal face of the largest component; its
-   faces are the "face region" that face_boost enlarges.
+   component of a blend of its normal and its horizontal offset from the vertical axis through its component's
+   bounding-box centre (offset / median horizontal radius, at most 1): the offset keeps the sides of the nose, the
+   lips and the mouth's interior with the front, the normal puts the crown apart. The front gets a small bias
+   (FRONT_BIAS) so that the face keeps the cheeks; a face turned more than 60° downward and well behind the most
+   frontal point is under whatever the blend says, so the face's seam runs under the chin. Labels are smoothed by a
+   majority of edge neighbours, and the regions are the connected pieces of a label across edges shared by exactly
+   two consistently oriented faces (a non-manifold or orientation-flipping edge is always a seam). A region smaller
+   than SMALL_CHART of its component's area (nostrils, ear folds, a scan's specks) is merged into the larger
+   neighbour it shares the longest border with, and an island bordering a single chart fills that chart's hole;
+   neighbouring regions that then face the same way are joined (the lower lip rejoins the face at the lip corners).
+   The face chart is the region holding the most frontal face of the largest component; it takes in every piece of
+   the rest that borders nothing but it (the mouth bag and eye sockets of a closed scan). Its faces are the face
+   region that face_boost enlarges. A last majority pass straightens the charts' borders.
 2. Disks. A chart is flattened only when it is a topological disk, possibly with holes (Euler characteristic 2 - b
    for b >= 1 simple boundary loops, every edge in at most two faces) and not a tube (no second loop longer than
    TUBE_RATIO of the longest). Any other chart is cut in two by the plane through its area centroid normal to its
@@ -24,12 +27,15 @@ Method.
    the farthest pair of boundary vertices pinned at their positions in the chart's best-fit plane (so a planar chart
    comes back as itself). The real 2n x 2n normal matrix is assembled once for all charts together (block diagonal)
    and solved by Jacobi-preconditioned conjugate gradients (a numba kernel), starting from that same projection.
-4. Checks and repair: a chart with a flipped or zero-area triangle in UV, or whose triangles cover a texel twice once
+4. Checks and repair: LSCM's rare fold-overs (obtuse slivers where the surface bends sharply) are first untangled
+   in place, moving the flipped triangles' vertices to the mean of their neighbours. A chart still holding a
+   flipped or zero-area triangle in UV, or whose triangles cover a texel twice once
    packed (a brute-force raster at the output resolution), gives up a few rings of faces around the culprits as a new
    chart (the first time), or is cut in two by the plane rule (after that); the changed charts are flattened again.
 5. Packing: every chart is scaled so that UV area / 3-D area is the same for all (times face_boost² for charts that
-   are mostly face region), turned to its minimum-area bounding box (rotating calipers over the convex hull), and
-   the boxes, grown by the margin, are placed by a bottom-left skyline packer (largest first, either way round) on
+   are mostly face region), turned to its minimum-area bounding box (rotating calipers over the convex hull) and then
+   by quarter turns so that the head's up points to +v as nearly as it can; the boxes, grown by the margin, are
+   placed by a bottom-left skyline packer (largest first, either way round except the face, which stays upright) on
    a few strip widths; the tightest is scaled uniformly into [0, 1]², with the margin re-solved for that final scale
    so that charts are at least margin_px texels apart at `resolution`.
 
