@@ -57,6 +57,7 @@ MATERIALS = {
 ROLE_MATERIAL = {"SKIN": "skin", "CRANIUM": "bone", "MANDIBLE": "bone", "TEETH_UPPER": "teeth",
                  "TEETH_LOWER": "teeth", "TONGUE": "tongue", "EYE_L": "eye", "EYE_R": "eye"}
 IRIS_TEXTURE_SIZE = 512
+SKIN_TEXTURE_SIZE = 1024
 
 
 # --- frames -------------------------------------------------------------------------------------------------------
@@ -184,6 +185,20 @@ def _iris_pixels(colour):
     return np.ascontiguousarray(iris_texture(colour, IRIS_TEXTURE_SIZE), np.float32)
 
 
+def _painted_skin_pixels(head):
+    """(H, W, 4) float32 RGBA of core.texture.painted_skin for the head's skin (rows bottom to top), or None when the
+    skin has no UV layout or the head lacks the landmarks the paint is placed by."""
+    from ..core.texture.painted_skin import NEEDED, painted_skin  # imports cv2: register() must not pay for it
+
+    lm = head.landmark_positions() if head.skin.uv is not None else {}
+    if not all(k in lm for k in NEEDED):
+        return None
+    rgb = painted_skin(head.skin.vertices, head.skin.faces, head.skin.uv, lm, SKIN_TEXTURE_SIZE)
+    rgba = np.ones(rgb.shape[:2] + (4,), np.float32)
+    rgba[:, :, :3] = rgb
+    return rgba
+
+
 def _new_image(name, rgba):
     """A byte image from (H, W, 4) pixels, packed into the .blend (it exists nowhere on disk)."""
     h, w = rgba.shape[:2]
@@ -259,7 +274,12 @@ def write_head(head, collection_name=None, *, context=None, scene=None, parent_c
 
         def material(kind):
             if kind not in mats:
-                image = keep(_new_image(f"{name}_iris", iris)) if kind == "eye" else None
+                image = None
+                if kind == "eye":
+                    image = keep(_new_image(f"{name}_iris", iris))
+                elif kind == "skin":
+                    paint = _painted_skin_pixels(head)
+                    image = None if paint is None else keep(_new_image(f"{name}_skin_paint", paint))
                 mats[kind] = keep(_new_material(f"{name}_{kind}", kind, image))
             return mats[kind]
 

@@ -410,7 +410,8 @@ def jaw_weights(vertices: np.ndarray) -> np.ndarray:
 
 def build_generic_head(target_faces: int = 3600, eye_colour: str = "brown",
                        name: str = "MimeticHead") -> "Head":
-    """The default head: skin (about target_faces triangles), reference skull, eyes, teeth and tongue.
+    """The default head: skin (about target_faces triangles, with a UV layout: core.geometry.uv_layout), reference
+    skull, eyes, teeth and tongue.
 
     Returns a core.anatomy.head.Head in the reference skull frame (skull_to_head = identity) whose `timings` attribute
     holds seconds per stage.
@@ -438,6 +439,12 @@ def build_generic_head(target_faces: int = 3600, eye_colour: str = "brown",
     timings["components_s"] = time.perf_counter() - t
     t = time.perf_counter()
     skin = build.mesh
+    # Its UV layout (issue 13): the painted skin and the photo textures go on it.
+    from ..geometry.uv_layout import unwrap
+
+    skin.uv = unwrap(skin.vertices, skin.faces).uv.astype(np.float32)
+    timings["uv_s"] = time.perf_counter() - t
+    t = time.perf_counter()
     defined = skin_landmark_points(build, skull.landmarks)
     names = sorted(defined)
     _, _, fidx = closest_points(skin.vertices, skin.faces, np.array([defined[k] for k in names]))

@@ -470,6 +470,58 @@ def _feather(zbuf, width_px):
     return np.where(dist > EDGE_PX, np.maximum(t * t * (3.0 - 2.0 * t), FEATHER_FLOOR), 0.0).astype(np.float32)
 
 
+class PhotoView(NamedTuple):
+    """What the bake keeps of one photo's camera over the mesh: zbuf (h, w) float64 depths m (inf: no surface),
+    zscale (raster px per photo px), feather (h, w) float32 in [0, 1]."""
+
+    zbuf: np.ndarray
+    zscale: float
+    feather: np.ndarray
+
+
+def photo_view(vertices: np.ndarray, faces: np.ndarray, camera: PhotoCamera) -> PhotoView:
+    """The z-buffer (core.texture.visibility.depth_buffer, at the photo's resolution up to DEPTH_RASTER_MAX) and the
+    feather (module docstring, step 2) of the mesh (vertices (n, 3) m, faces (m, 3)) seen by `camera`."""
+    side = max(camera.image_size)
+    zbuf, zscale = depth_buffer(vertices, faces, camera, raster_side=min(side, DEPTH_RASTER_MAX))
+    return PhotoView(zbuf, zscale, _feather(zbuf, FEATHER_FRACTION * side * zscale))
+
+
+def score_unit(vertices: np.ndarray, cameras: list[PhotoCamera]) -> float:
+    """The texel-density score (px per metre) of the best camera at the mesh's centre: scores are divided by it."""
+    centre = np.asarray(vertices, np.float64).mean(axis=0)
+    return max(c.focal_px / max(float(np.linalg.norm(c.centre - centre)), 1e-6) for c in cameras)
+
+
+def sample_photo(points: np.ndarray, normals: np.ndarray, photo: np.ndarray, camera: PhotoCamera, view: PhotoView,
+                 score_scale: float, sharpness: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """One photo read at surface points (k, 3) float64 m with unit normals (k, 3): linear colour (k, 3) float32
+    (bilinear) and weight (k,) float32 (module docstring, step 2; 0 where the photo did not see the point).
+    photo: (h, w, 3) float32 linear (photo_linear). score_scale: score_unit's."""
+    _kernel.compile()
+    P = np.ascontiguousarray(points, np.float64)
+    N = np.ascontiguousarray(normals, np.float32)
+    colour = np.zeros((len(P), 3), np.float32)
+    weight = np.zeros(len(P), np.float32)
+    run_in_threads(_photo_samples, len(P), P, N, photo, camera.K, camera.rotation, camera.translation, view.zbuf,
+                   view.zscale, view.feather, float(sharpness), float(score_scale), DEPTH_TOLERANCE_M, SLANT_PIXELS,
+                   MIN_COSINE, colour, weight)
+    return colour, weight
+
+
+def texel_geometry(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
+                   resolution: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The texels of a UV layout and where they lie on the mesh (module docstring, step 1): flat indices (k,) int64
+    into a (resolution, resolution) image (row 0 at v = 0), inside (k,) bool (False: the gutter around a chart),
+    points (k, 3) float64 m and unit normals (k, 3) float32. vertices (n, 3) m, faces (m, 3), uv (m, 3, 2)."""
+    V = np.asarray(vertices, np.float64)
+    F = np.asarray(faces, np.int64)
+    _kernel.compile()
+    face, bary, dist = _uv_raster(np.ascontiguousarray(np.asarray(uv, np.float64) * resolution), GUTTER_PX,
+                                  int(resolution))
+    return _texel_geometry(face, bary, dist, V, F, _smooth_normals(V, F))
+
+
 def _checked(vertices, faces, uv, photos, cameras, resolution):
     V = np.asarray(vertices, np.float64)
     F = np.asarray(faces)
@@ -526,22 +578,15 @@ def bake_atlas(vertices: npt.ArrayLike, faces: npt.ArrayLike, uv: npt.ArrayLike,
     t_start = time.perf_counter()
     V, F, UV, lin = _checked(vertices, faces, uv, photos, cameras, resolution)
     res = int(resolution)
+    flat, inside, P, Nt = texel_geometry(V, F, UV, res)
     _kernel.compile()
-    face, bary, dist = _uv_raster(np.ascontiguousarray(UV * res), GUTTER_PX, res)
-    flat, inside, P, Nt = _texel_geometry(face, bary, dist, V, F, _smooth_normals(V, F))
-    del face, bary, dist
     t_raster = time.perf_counter()
     k, p = len(flat), len(cameras)
     sharp = -1.0 if sharpness is None else float(sharpness)
     # Scores are px per metre, ~1e4: divided by the best camera's at the mesh's centre before the power.
-    centre = V.mean(axis=0)
-    score_scale = max(c.focal_px / max(float(np.linalg.norm(c.centre - centre)), 1e-6) for c in cameras)
+    score_scale = score_unit(V, cameras)
     # Each photo's z-buffer and feather once; the levelling looks at a strided subset of the texels first.
-    views = []
-    for cam in cameras:
-        side = max(cam.image_size)
-        zbuf, zscale = depth_buffer(V, F, cam, raster_side=min(side, DEPTH_RASTER_MAX))
-        views.append((zbuf, zscale, _feather(zbuf, FEATHER_FRACTION * side * zscale)))
+    views = [photo_view(V, F, cam) for cam in cameras]
     gains = np.ones((p, 3))
     level_report: dict[str, Any] = {"pairs": [], "residual": [0.0, 0.0, 0.0]}
     t_level = time.perf_counter()

@@ -51,10 +51,10 @@ import numpy as np
 import numpy.typing as npt
 
 from ..errors import MimeticError
-from ..geometry.cage import face_adjacency
-from ..geometry.cleanup import _label_links
-from ..geometry.mesh import boundary_loops, edges_with_counts, vertex_rings
 from ..jit import LazyKernels
+from .cage import face_adjacency
+from .cleanup import _label_links
+from .mesh import boundary_loops, edges_with_counts, vertex_rings
 
 _kernel = LazyKernels(globals())
 

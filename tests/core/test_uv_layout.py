@@ -1,4 +1,4 @@
-"""The head unwrap (core.texture.unwrap): LSCM against analytic cases, and whole layouts on the generic head and a
+"""The head unwrap (core.geometry.uv_layout): LSCM against analytic cases, and whole layouts on the generic head and a
 real scan checked by an independent brute-force raster (no texel covered twice), seam placement against the face
 landmarks, texel density and distortion."""
 
@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from mimetic.core.errors import MimeticError
+from mimetic.core.geometry import uv_layout as unwrap_module
 from mimetic.core.geometry.geodesic import geodesic_sphere
-from mimetic.core.texture import unwrap as unwrap_module
-from mimetic.core.texture.unwrap import unwrap
+from mimetic.core.geometry.uv_layout import unwrap
 
 LPS = "leeperrysmith_mm"
 
