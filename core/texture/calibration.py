@@ -78,6 +78,18 @@ class PhotoCamera:
         return uv, z
 
 
+@dataclass
+class PhotoPoints:
+    """One photo's pairs: file (as named in the pairs file), focal_35mm (or None), labels (k,) (landmark names or
+    "point N"), points_3d (k, 3) float64 m head frame, points_2d (k, 2) float64 px."""
+
+    file: str
+    focal_35mm: float | None
+    labels: list[str]
+    points_3d: np.ndarray
+    points_2d: np.ndarray
+
+
 def focal_from_35mm(focal_35mm: float, image_size: tuple[int, int]) -> float:
     """Focal length in px from a 35 mm-equivalent focal length (EXIF FocalLengthIn35mmFilm), matched on the
     diagonal as the EXIF standard does."""
@@ -210,3 +222,31 @@ def blender_camera(camera: PhotoCamera, sensor_mm: float = 36.0) -> dict[str, ob
     return {"lens_mm": float(K[0, 0]) * sensor_mm / side, "sensor_mm": float(sensor_mm),
             "shift_x": (w / 2.0 - float(K[0, 2])) / side, "shift_y": (float(K[1, 2]) - h / 2.0) / side,
             "resolution": (int(w), int(h)), "matrix_world": M}
+
+
+def camera_record(camera: PhotoCamera) -> dict[str, Any]:
+    """A JSON-ready record of a camera (to store with the head and re-bake after a mesh edit without new clicks):
+    name, image_size, K (3x3), rotation (3x3), translation (3,) m, residuals_px, inliers, rms_px."""
+    return {"name": camera.name, "image_size": [int(camera.image_size[0]), int(camera.image_size[1])],
+            "K": np.asarray(camera.K, float).tolist(), "rotation": np.asarray(camera.rotation, float).tolist(),
+            "translation": np.asarray(camera.translation, float).tolist(),
+            "residuals_px": np.asarray(camera.residuals_px, float).tolist(),
+            "inliers": np.asarray(camera.inliers, bool).tolist(), "rms_px": float(camera.rms_px)}
+
+
+def camera_from_record(record: dict[str, Any], where: str = "camera") -> PhotoCamera:
+    """The PhotoCamera of a camera_record. Raises MimeticError naming `where` when the record is incomplete or not
+    a camera (a rotation that is not one, a non-positive focal length)."""
+    try:
+        K = np.array(record["K"], np.float64).reshape(3, 3)
+        R = np.array(record["rotation"], np.float64).reshape(3, 3)
+        t = np.array(record["translation"], np.float64).reshape(3)
+        w, h = (int(v) for v in record["image_size"])
+        name = str(record["name"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise MimeticError(f"{where}: not a stored photo camera ({e})") from None
+    if not (np.isfinite(K).all() and np.isfinite(R).all() and np.isfinite(t).all()) or K[0, 0] <= 0 or w <= 0 \
+            or h <= 0 or not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
+        raise MimeticError(f"{where}: the stored camera of '{name}' is not a valid camera")
+    return PhotoCamera(name, (w, h), K, R, t, np.array(record.get("residuals_px", []), np.float64),
+                       np.array(record.get("inliers", []), bool), float(record.get("rms_px", 0.0)))

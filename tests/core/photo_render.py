@@ -16,12 +16,12 @@ from mimetic.core.texture.calibration import PhotoCamera
 
 
 def look_at(eye, target, focal, size, name="photo"):
-    """A camera at `eye` looking at `target` (head frame, m), image x right, y down (toward the head's -z), the
-    principal point at the image centre; size (width, height) px, focal in px."""
+    """A camera at `eye` looking at `target` (head frame, m), upright: image x right, y down (toward the head's -z),
+    the principal point at the image centre; size (width, height) px, focal in px."""
     eye = np.asarray(eye, float)
     z = np.asarray(target, float) - eye
     z /= np.linalg.norm(z)
-    x = np.cross(z, [0.0, 0.0, -1.0])
+    x = np.cross(z, [0.0, 0.0, 1.0])
     x /= np.linalg.norm(x)
     R = np.stack([x, np.cross(z, x), z])
     K = np.array([[focal, 0, size[0] / 2], [0, focal, size[1] / 2], [0, 0, 1.0]])
@@ -153,6 +153,37 @@ def ring_of_cameras(centre, names=("front", "left", "right", "back"), distance=0
     """Cameras around a head at `centre` (m): front, the two sides a little forward, and the back, all slightly
     above the centre, looking at it."""
     eyes = {"front": (0, -1, 0.07), "left": (0.86, -0.5, 0.07), "right": (-0.86, -0.5, 0.07), "back": (0, 1, 0.14),
-            "above": (0, -0.5, 0.86), "below": (0, -0.7, -0.7)}
+            "above": (0, -0.5, 0.86), "below": (0, -0.7, -0.7), "front_left": (0.6, -0.8, 0.1),
+            "front_right": (-0.6, -0.8, 0.1), "profile_left": (1, 0.05, 0.07), "profile_right": (-1, 0.05, 0.07)}
     return [look_at(centre + distance * np.asarray(eyes[n]) / np.linalg.norm(eyes[n]), centre, focal, size, n)
             for n in names]
+
+
+def clicks(V, F, cam, rng, n=20, noise=1.0, misclick=60.0, named=None):
+    """Simulated clicks on a photo: n surface points the camera sees (the `named` ones, name -> (3,) m, first when
+    given and seen, then vertices spread at random), their pixels with Gaussian noise of `noise` px, and pair 4 off
+    by `misclick` px (a PhotoPoints)."""
+    from mimetic.core.geometry.mesh import vertex_normals
+    from mimetic.core.texture.calibration import PhotoPoints
+    from mimetic.core.texture.visibility import visible_vertices
+
+    N = vertex_normals(V, F)
+    seen_v = visible_vertices(V, F, N, cam)
+    labels, X = [], []
+    if named:
+        # A named point counts as seen when its nearest vertex is.
+        for k, x in named.items():
+            near = int(np.argmin(np.linalg.norm(V - x, axis=1)))
+            if seen_v[near] and len(X) < n:
+                labels.append(k)
+                X.append(np.asarray(x, float))
+    pool = np.flatnonzero(seen_v)
+    for i in rng.choice(pool, n - len(X), replace=False):
+        labels.append(f"v{i}")
+        X.append(V[i])
+    X = np.array(X)
+    x, _ = cam.project(X)
+    x = x + rng.normal(0, noise, x.shape)
+    x[3] += misclick * np.array([0.6, 0.8])
+    w, h = cam.image_size
+    return PhotoPoints(cam.name, None, labels, X, np.clip(x, 0, [w, h]))
