@@ -1,6 +1,6 @@
 """One module per user action; thin: validate, call addon/core, report."""
 
-from . import fit_skull, landmarks
+from . import fit_skull, landmarks, photo_texture
 from .add_head import MIMETIC_OT_add_head
 from .bake_speech import MIMETIC_OT_bake_speech, MIMETIC_OT_remove_speech
 from .build_muscles import MIMETIC_OT_build_muscles
@@ -15,4 +15,5 @@ CLASSES = (MIMETIC_OT_add_head, MIMETIC_OT_build_muscles, MIMETIC_OT_pose_head, 
            MIMETIC_OT_mirror_muscle, MIMETIC_OT_add_fibre, MIMETIC_OT_delete_fibre, MIMETIC_OT_bake_speech,
            MIMETIC_OT_remove_speech, MIMETIC_OT_live_preview, MIMETIC_OT_clean_scan, MIMETIC_OT_decimate_scan,
            MIMETIC_OT_make_head_from_scan, MIMETIC_OT_bind_render_mesh, MIMETIC_OT_unbind_render_mesh,
-           MIMETIC_OT_add_gaze_target, MIMETIC_OT_aim_eyes, *landmarks.CLASSES, *fit_skull.CLASSES)
+           MIMETIC_OT_add_gaze_target, MIMETIC_OT_aim_eyes, *landmarks.CLASSES, *fit_skull.CLASSES,
+           *photo_texture.CLASSES)

@@ -330,6 +330,31 @@ class MIMETIC_PT_landmarks(_Sidebar, bpy.types.Panel):
         row.operator("mimetic.apply_skull_transform", icon='OBJECT_ORIGIN')
 
 
+class MIMETIC_PT_photo_texture(_HeadPanel, bpy.types.Panel):
+    """Photo Texture: bake the head's skin from photos and point pairs; the stored cameras and their click errors."""
+
+    bl_idname = "MIMETIC_PT_photo_texture"
+    bl_label = "Photo Texture"
+    bl_options = {'DEFAULT_CLOSED'}
+
+    def draw(self, context):
+        from ..addon.scene import json_property
+        from ..addon.texture import RECORD_PROPERTY
+
+        layout = self.layout
+        skin = head_root(context.active_object)
+        record = json_property(skin, RECORD_PROPERTY)
+        row = layout.row(align=True)
+        row.operator("mimetic.bake_photo_texture", icon='IMAGE_DATA')
+        if record:
+            row.operator("mimetic.rebake_photo_texture", text="", icon='FILE_REFRESH')
+            col = layout.column(align=True)
+            col.label(text=f"{record['image']} ({record['resolution']} px) on '{record['target']}'", icon='INFO')
+            for cam in record["cameras"]:
+                col.label(text=f"{cam['name']}: {sum(cam['inliers'])}/{len(cam['inliers'])} pairs, "
+                               f"{cam['rms_px']:.2f} px RMS")
+
+
 CLASSES = (MIMETIC_PT_head, MIMETIC_PT_eyes, MIMETIC_PT_scan, MIMETIC_PT_landmarks, MIMETIC_PT_muscles,
            MIMETIC_PT_muscle_editor,
-           MIMETIC_PT_speech)
+           MIMETIC_PT_speech, MIMETIC_PT_photo_texture)

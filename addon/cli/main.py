@@ -142,6 +142,26 @@ def build_parser():
     bake.add_argument("--out", required=True, metavar="OUT.blend", help="the baked head's .blend")
     bake.add_argument("--json", metavar="REPORT", help="write the bake's report (timings, errors) as JSON")
     bake.set_defaults(func=run_bake_speech)
+    tex = sub.add_parser("bake-texture", help="texture a head from photos of the person and clicked point pairs",
+                         description="Calibrate each photo's camera from its point pairs (--points: landmarks of the "
+                                     "head or head-frame points, and their pixels on the photo; at least 6 per photo, "
+                                     "a mis-click is rejected), refine the cameras by the photos' agreement, and bake "
+                                     "all photos into one atlas on the head's UV layout (its render mesh's when a "
+                                     "dense scan is bound to it; a layout is made when it has none). The atlas goes "
+                                     "on a new material (the old one is kept in the file) and is saved beside "
+                                     "OUT.blend as a PNG unless --pack; the cameras are stored for a re-bake after "
+                                     "an edit, and one Blender camera per photo shows it as background.")
+    tex.add_argument("--head", required=True, metavar="FILE.blend", help="a .blend holding one Mimetic head")
+    tex.add_argument("--photos", required=True, metavar="DIR", help="the folder of photos")
+    tex.add_argument("--points", required=True, metavar="POINTS.json", help="the point pairs of each photo")
+    tex.add_argument("--resolution", type=_positive("--resolution"), default=2048, metavar="N",
+                     help="the atlas's side in texels (2048)")
+    tex.add_argument("--pack", action="store_true", help="pack the atlas into OUT.blend instead of a PNG beside it")
+    tex.add_argument("--no-refine", dest="refine", action="store_false",
+                     help="use the cameras of the clicks alone (no photo-consistency refinement)")
+    tex.add_argument("--out", required=True, metavar="OUT.blend", help="the textured head's .blend")
+    tex.add_argument("--json", metavar="REPORT", help="write the calibration and bake report as JSON")
+    tex.set_defaults(func=run_bake_texture)
     prev = sub.add_parser("preview", help="run the live preview headlessly for N displayed frames; write its figures",
                           description="Run the Live Preview pipeline (simulation thread, key-frame ring, display loop "
                                       "at 60 Hz on the wall clock) on a head for N displayed frames — the generic "
@@ -424,6 +444,47 @@ def run_bake_speech(args):
     err = "" if args.mode == "exact" else f", error {report['rms_mm']:.3f} mm RMS / {report['max_mm']:.3f} mm max"
     print(f"mimetic: wrote {out} — {report['frames']} frames at {report['fps']:g} fps, {report['keys_written']} shape "
           f"keys ({args.mode}{err}), {report['wall_s']:.1f} s")
+    return 0
+
+
+def run_bake_texture(args):
+    out = writable_file(args.out, "--out", ".blend")
+    report_path = writable_file(args.json, "--json", ".json") if args.json else None
+    for option, exists, what in (("head", os.path.isfile, "file"), ("points", os.path.isfile, "file"),
+                                 ("photos", os.path.isdir, "folder")):
+        value = getattr(args, option)
+        if not exists(value):
+            raise UsageError(f"--{option} {os.path.abspath(value)}: no such {what}")
+    import time
+
+    import bpy
+
+    from .. import texture
+    from . import demo
+
+    t0 = time.perf_counter()
+    with demo.PoseSession(os.path.abspath(args.head)) as session:
+        assert session.skin is not None
+        report = texture.bake_photo_texture(session.skin, os.path.abspath(args.photos), os.path.abspath(args.points),
+                                            resolution=args.resolution, pack=args.pack,
+                                            out_dir=None if args.pack else os.path.dirname(out), refine=args.refine)
+        t = time.perf_counter()
+        bpy.ops.wm.save_as_mainfile(filepath=out, check_existing=False, relative_remap=True)
+        report["stages_s"]["head_s"] = session.stages.get("head", 0.0)
+        report["stages_s"]["save_s"] = time.perf_counter() - t
+    report["wall_s"] = time.perf_counter() - t0
+    report["out"] = out
+    if report_path:
+        with open(report_path, "w") as f:
+            json.dump(report, f, indent=2)
+    tex = report["texture"]
+    for cal in tex["calibration"]:
+        rejected = f", rejected {', '.join(cal['rejected'])}" if cal["rejected"] else ""
+        print(f"{cal['photo']}: {cal['inliers']}/{cal['pairs']} pairs, {cal['rms_px']:.2f} px RMS{rejected}")
+    bake = tex["bake"]
+    print(f"baked {bake['resolution']}x{bake['resolution']} from {bake['photos']} photos: "
+          f"{100 * bake['covered_fraction']:.1f}% of the layout seen, {bake['filled_texels']} texels filled; "
+          f"{report['wall_s']:.1f} s -> {out}")
     return 0
 
 
