@@ -32,6 +32,9 @@ FOCAL_CANDIDATES = tuple(float(x) for x in np.geomspace(0.5, 3.2, 4))
 # The RANSAC and rejection threshold, px: this fraction of the image's longer side, at least RANSAC_MIN_PX.
 RANSAC_FRACTION = 0.002
 RANSAC_MIN_PX = 4.0
+# RANSAC draws: with 3 mis-clicks among 20 pairs a draw of 5 is clean with probability 0.4, so 20 draws all fail with
+# probability 4e-5 (and each draw costs: 60 made a fit ~3x slower).
+RANSAC_ITERATIONS = 20
 # Points whose spread across their thinnest direction is under this fraction of the widest are "in one plane": one
 # view of a plane does not fix the focal length (a calibration needs depth in the scene).
 PLANAR_RATIO = 0.05
@@ -135,7 +138,7 @@ def calibrate_photo(points_3d: npt.ArrayLike, points_2d: npt.ArrayLike, image_si
     best = None
     for f in candidates:
         K = K_of(f)
-        ok, rvec, tvec, idx = cv2.solvePnPRansac(Xf, xf, K, zero, reprojectionError=threshold, iterationsCount=60,
+        ok, rvec, tvec, idx = cv2.solvePnPRansac(Xf, xf, K, zero, reprojectionError=threshold, iterationsCount=RANSAC_ITERATIONS,
                                                  confidence=0.999, flags=cv2.SOLVEPNP_EPNP)
         if not ok or idx is None or len(idx) < MIN_PAIRS:
             continue
