@@ -200,6 +200,23 @@ class MIMETIC_PG_eyes(bpy.types.PropertyGroup):
                                                   "the head, ...)")
 
 
+class MIMETIC_PG_photo_pair(bpy.types.PropertyGroup):
+    """A pair clicked on a photo: `name` (the head's landmark) and px, its pixel (x right, y down from the image's
+    top-left corner, as core.io.photos counts them)."""
+
+    px: FloatVectorProperty(name="Pixel", description="x right, y down from the top-left corner of the image", size=2)
+
+
+class MIMETIC_PG_photo(bpy.types.PropertyGroup):
+    """A photo of the head (issue 13) and the pairs clicked on it."""
+
+    image: PointerProperty(type=bpy.types.Image, name="Photo")
+    pairs: CollectionProperty(type=MIMETIC_PG_photo_pair, name="Pairs")
+    asked: StringProperty(name="Next Pair", description="The landmark the next click on this photo sets")
+    focal_35mm: FloatProperty(name="Focal Length (35 mm)", default=0.0, min=0.0, soft_max=600.0,
+                              description="The lens's 35 mm equivalent focal length; 0: from EXIF, else searched")
+
+
 class MIMETIC_PG_object(bpy.types.PropertyGroup):
     """Mimetic's data on an object. Only `role` matters on parts; the head fields are used on the skin."""
 
@@ -243,11 +260,13 @@ class MIMETIC_PG_object(bpy.types.PropertyGroup):
                                                               "not)")
     speech: PointerProperty(type=MIMETIC_PG_speech, name="Speech")
     eyes: PointerProperty(type=MIMETIC_PG_eyes, name="Eyes")
+    photos: CollectionProperty(type=MIMETIC_PG_photo, name="Photos",
+                               description="Photos of the head with their clicked pairs (Photo Texture)")
 
 
 # Dependencies first: a PropertyGroup must be registered before a property that points at it.
 CLASSES = (MIMETIC_PG_landmark, MIMETIC_PG_point, MIMETIC_PG_muscle, MIMETIC_PG_connection, MIMETIC_PG_speech,
-           MIMETIC_PG_eyes, MIMETIC_PG_object)
+           MIMETIC_PG_eyes, MIMETIC_PG_photo_pair, MIMETIC_PG_photo, MIMETIC_PG_object)
 
 
 def register_properties():

@@ -128,9 +128,10 @@ def _plain(report):
     return json.loads(json.dumps(report, default=jsonable))
 
 
-def bake_photo_texture(skin, photos, points_path, resolution=2048, pack=True, out_dir=None, refine=True):
+def bake_photo_texture(skin, photos=None, points_path=None, resolution=2048, pack=True, out_dir=None, refine=True):
     """Texture the head of `skin` from photos (a folder, or a list of files) and the pairs file `points_path`
-    (core.io.photos); see the module doc. Returns the report (calibration per photo, refinement, the bake, where
+    (core.io.photos), or - points_path None - from the pairs clicked on its photos in the Image Editor
+    (addon.photo_pairs); see the module doc. Returns the report (calibration per photo, refinement, the bake, where
     the image went, seconds). Raises MimeticError naming the photo, the pair or the object; the scene is unchanged
     then."""
     from ..core.io.photos import read_photo, read_photo_points
@@ -142,8 +143,24 @@ def bake_photo_texture(skin, photos, points_path, resolution=2048, pack=True, ou
     head = read_head(skin)
     target = texture_target(skin)
     V, F, uv = _mesh_arrays(target, skin)
-    files = _photo_files(photos)
-    points = read_photo_points(points_path, head.landmark_positions())
+    if points_path is None:
+        import tempfile
+
+        from .photo_pairs import pairs_document
+
+        doc, stored = pairs_document(skin)
+        with tempfile.TemporaryDirectory() as d:
+            points_path = os.path.join(d, "pairs.json")
+            with open(points_path, "w") as f:
+                json.dump(doc, f)
+            points = read_photo_points(points_path, head.landmark_positions())
+        points_path = f"the pairs of head '{skin.name}'"
+        files = list(stored.values()) if photos is None else _photo_files(photos)
+    else:
+        if photos is None:
+            raise MimeticError(f"{points_path}: give the photos (a folder or files) with a pairs file")
+        files = _photo_files(photos)
+        points = read_photo_points(points_path, head.landmark_positions())
     by_name = {os.path.basename(p): p for p in files}
     images, infos = {}, {}
     for q in points:

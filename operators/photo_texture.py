@@ -23,10 +23,12 @@ class MIMETIC_OT_bake_photo_texture(MimeticOperator):
     bl_label = "Bake Photo Texture"
     bl_options = {'REGISTER', 'UNDO'}
 
-    photos: StringProperty(name="Photos", subtype='DIR_PATH', description="The folder of photos")
+    photos: StringProperty(name="Photos", subtype='DIR_PATH',
+                           description="The folder of photos (empty with no pairs file: the head's photos)")
     points_path: StringProperty(name="Point Pairs", subtype='FILE_PATH',
                                 description="JSON of each photo's pairs: a landmark (or head-frame point) and its "
-                                            "pixel on the photo; at least 6 per photo")
+                                            "pixel on the photo; at least 6 per photo. Empty: the pairs picked on "
+                                            "the head's photos in the Image Editor")
     resolution: IntProperty(name="Resolution", default=2048, min=64, max=16384, description="The atlas's side")
     pack: BoolProperty(name="Pack", default=True,
                        description="Pack the atlas into the .blend (off: save it as a PNG beside the .blend)")
@@ -52,7 +54,8 @@ class MIMETIC_OT_bake_photo_texture(MimeticOperator):
 
         skin = head_root(context.active_object)
         out_dir = None if self.pack else (os.path.dirname(bpy.data.filepath) or None)
-        report = texture.bake_photo_texture(skin, bpy.path.abspath(self.photos), bpy.path.abspath(self.points_path),
+        report = texture.bake_photo_texture(skin, bpy.path.abspath(self.photos) if self.photos else None,
+                                            bpy.path.abspath(self.points_path) if self.points_path else None,
                                             resolution=self.resolution, pack=self.pack or out_dir is None,
                                             out_dir=out_dir, refine=self.refine)
         self.report({'INFO'}, f"'{skin.name}': {_summary(report)}")

@@ -355,6 +355,47 @@ class MIMETIC_PT_photo_texture(_HeadPanel, bpy.types.Panel):
                                f"{cam['rms_px']:.2f} px RMS")
 
 
+class MIMETIC_PT_photo_pairs(bpy.types.Panel):
+    """Image Editor sidebar, tab Mimetic: the pairs clicked on the photo shown, for the active head - numbered,
+    each with its pixel, to redo or delete; the pick tool; export and import."""
+
+    bl_space_type = 'IMAGE_EDITOR'
+    bl_region_type = 'UI'
+    bl_category = "Mimetic"
+    bl_idname = "MIMETIC_PT_photo_pairs"
+    bl_label = "Photo Pairs"
+
+    @classmethod
+    def poll(cls, context):
+        return head_root(context.active_object) is not None
+
+    def draw(self, context):
+        from ..addon.photo_pairs import photo_entry
+
+        layout = self.layout
+        skin = head_root(context.active_object)
+        image = getattr(context.space_data, "image", None)
+        layout.label(text=f"Head: {skin.name}", icon='USER')
+        if image is None:
+            layout.label(text="Open a photo of the head here", icon='INFO')
+        else:
+            entry = photo_entry(skin, image, create=False)
+            layout.operator("mimetic.pick_photo_pairs", icon='RESTRICT_SELECT_OFF')
+            if entry is not None:
+                if entry.asked:
+                    layout.label(text=f"Next: {entry.asked}")
+                layout.prop(entry, "focal_35mm")
+                col = layout.column(align=True)
+                for i, pair in enumerate(entry.pairs):
+                    row = col.row(align=True)
+                    row.label(text=f"{i + 1}. {pair.name}  ({pair.px[0]:.1f}, {pair.px[1]:.1f}) px")
+                    row.operator("mimetic.select_photo_pair", text="", icon='FILE_REFRESH').name = pair.name
+                    row.operator("mimetic.remove_photo_pair", text="", icon='X').name = pair.name
+        row = layout.row(align=True)
+        row.operator("mimetic.import_photo_pairs", icon='IMPORT')
+        row.operator("mimetic.export_photo_pairs", icon='EXPORT')
+
+
 CLASSES = (MIMETIC_PT_head, MIMETIC_PT_eyes, MIMETIC_PT_scan, MIMETIC_PT_landmarks, MIMETIC_PT_muscles,
            MIMETIC_PT_muscle_editor,
-           MIMETIC_PT_speech, MIMETIC_PT_photo_texture)
+           MIMETIC_PT_speech, MIMETIC_PT_photo_texture, MIMETIC_PT_photo_pairs)

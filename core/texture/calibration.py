@@ -138,8 +138,9 @@ def calibrate_photo(points_3d: npt.ArrayLike, points_2d: npt.ArrayLike, image_si
     best = None
     for f in candidates:
         K = K_of(f)
-        ok, rvec, tvec, idx = cv2.solvePnPRansac(Xf, xf, K, zero, reprojectionError=threshold, iterationsCount=RANSAC_ITERATIONS,
-                                                 confidence=0.999, flags=cv2.SOLVEPNP_EPNP)
+        ok, rvec, tvec, idx = cv2.solvePnPRansac(Xf, xf, K, zero, reprojectionError=threshold,
+                                                 iterationsCount=RANSAC_ITERATIONS, confidence=0.999,
+                                                 flags=cv2.SOLVEPNP_EPNP)
         if not ok or idx is None or len(idx) < MIN_PAIRS:
             continue
         r = residuals(K, rvec, tvec)

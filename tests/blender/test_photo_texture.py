@@ -157,3 +157,52 @@ def test_rebake_and_bad_input_leave_the_head_as_it_was(addon, photo_set):
     addon.context.view_layer.objects.active = skin
     assert addon.ops.mimetic.rebake_photo_texture.poll()
     assert addon.ops.mimetic.rebake_photo_texture() == {'FINISHED'}
+
+
+def test_pairs_picked_in_the_image_editor_bake_like_a_pairs_file(addon, photo_set):
+    from mimetic.addon import texture
+    from mimetic.addon.photo_pairs import PhotoPairPicker, export_pairs, import_pairs, view_to_pixel
+    from mimetic.core.errors import MimeticError
+
+    s = photo_set
+    addon.ops.wm.open_mainfile(filepath=str(s["blend"]))
+    skin = addon.data.objects[s["skin"]]
+    doc = json.loads(s["points"].read_text())
+    with pytest.raises(MimeticError, match="has no pairs clicked on photos"):
+        texture.bake_photo_texture(skin)
+    # The landmark pairs of the front and the two sides, entered as the pick tool takes them.
+    picked = {}
+    for entry in doc["photos"][:3]:
+        image = addon.data.images.load(str(s["photos"] / entry["file"]))
+        picker = PhotoPairPicker(skin, image)
+        assert picker.current == "eye_inner_L"                   # the first of PAIR_ORDER the head has
+        pairs = [p for p in entry["pairs"] if "landmark" in p]
+        for p in pairs:
+            picker.select(p["landmark"])
+            assert picker.pick(p["px"])[0] == p["landmark"]
+        assert picker.pick((-5.0, 10.0)) is None                  # outside the photo: nothing set
+        picked[entry["file"]] = {p["landmark"]: p["px"] for p in pairs}
+        # Redo and delete: the list stays numbered, the deleted name is asked next.
+        name = pairs[0]["landmark"]
+        assert picker.remove(name) and picker.current == name and not picker.remove(name)
+        picker.pick(pairs[0]["px"])
+        assert {q.name for q in picker.entry.pairs} == set(picked[entry["file"]])
+    w, h = image.size
+    assert view_to_pixel(image, (0.25, 0.75)) == (0.25 * w, 0.25 * h)
+    report = texture.bake_photo_texture(skin, resolution=256)
+    cal = {c["photo"]: c for c in report["texture"]["calibration"]}
+    assert {k: cal[k]["pairs"] for k in picked} == {k: len(v) for k, v in picked.items()}
+    # Exported, the pairs are a pairs file; imported into the head again, they are what was picked.
+    out = s["tmp"] / "photos" / "picked.json"
+    assert export_pairs(skin, str(out)) == sum(len(v) for v in picked.values())
+    exported = json.loads(out.read_text())
+    got = {e["file"]: {p["landmark"]: p["px"] for p in e["pairs"]} for e in exported["photos"]}
+    assert {k: set(v) for k, v in got.items()} == {k: set(v) for k, v in picked.items()}
+    for k, v in got.items():
+        for n, px in v.items():
+            assert np.allclose(px, picked[k][n], atol=1e-3), (k, n)     # stored as float32
+    for entry in skin.mimetic.photos:
+        entry.pairs.clear()
+    assert import_pairs(skin, str(out)) == sum(len(v) for v in picked.values())
+    with pytest.raises(MimeticError, match="pairs on head-frame points cannot be stored"):
+        import_pairs(skin, str(s["points"]))
