@@ -5,7 +5,7 @@ active object's landmarks."""
 import bpy
 from bpy.props import EnumProperty, FloatVectorProperty, StringProperty
 
-from .base import MimeticOperator
+from .base import ClickPickLoop, MimeticOperator
 
 
 def _active_mesh(context):
@@ -19,7 +19,7 @@ class _LandmarkOperator(MimeticOperator):
         return _active_mesh(context)
 
 
-class MIMETIC_OT_pick_landmarks(_LandmarkOperator):
+class MIMETIC_OT_pick_landmarks(ClickPickLoop, _LandmarkOperator):
     """Click landmarks on the active mesh: the panel's current name goes where you click, then the next unset
     one is asked for. Right click or Esc ends; the mouse wheel and middle button still move the view"""
 
@@ -72,31 +72,13 @@ class MIMETIC_OT_pick_landmarks(_LandmarkOperator):
         self._area.header_text_set(f"Pick landmark: {name} — click on the surface; right click or Esc ends"
                                    if name else "All landmarks set — right click or Esc ends")
 
-    def modal(self, context, event):
+    def _click(self, x, y):
         from bpy_extras import view3d_utils
 
-        if event.type in {'RIGHTMOUSE', 'ESC'} and event.value == 'PRESS':
-            self._area.header_text_set(None)
-            return {'FINISHED'}
-        if event.type == 'Z' and event.ctrl:
-            # Undo under a running pick would pull the mesh from under it: end the pick first.
-            self.report({'WARNING'}, "end the pick (right click or Esc) before undoing")
-            return {'RUNNING_MODAL'}
-        region = self._region
-        x, y = event.mouse_x - region.x, event.mouse_y - region.y
-        inside = 0 <= x < region.width and 0 <= y < region.height
-        if event.type == 'LEFTMOUSE' and event.value == 'PRESS' and inside:
-            origin = view3d_utils.region_2d_to_origin_3d(region, self._rv3d, (x, y))
-            direction = view3d_utils.region_2d_to_vector_3d(region, self._rv3d, (x, y))
-            if self._picker.pick(origin, direction) is None:
-                self.report({'WARNING'}, "missed the surface")
-            self._header()
-            self._area.tag_redraw()
-            return {'RUNNING_MODAL'}
-        # Navigation and clicks on the sidebar (to redo a name) go through; the header follows the panel.
-        if event.type == 'LEFTMOUSE' and event.value == 'RELEASE':
-            self._header()
-        return {'PASS_THROUGH'}
+        origin = view3d_utils.region_2d_to_origin_3d(self._region, self._rv3d, (x, y))
+        direction = view3d_utils.region_2d_to_vector_3d(self._region, self._rv3d, (x, y))
+        if self._picker.pick(origin, direction) is None:
+            self.report({'WARNING'}, "missed the surface")
 
 
 class MIMETIC_OT_select_landmark(_LandmarkOperator):

@@ -3,7 +3,7 @@ Pairs: thin shells over addon.photo_pairs. All undoable."""
 
 from bpy.props import FloatVectorProperty, StringProperty
 
-from .base import MimeticOperator
+from .base import ClickPickLoop, MimeticOperator
 
 
 def _head_and_image(context):
@@ -24,7 +24,7 @@ class _PairOperator(MimeticOperator):
         return skin is not None and image is not None
 
 
-class MIMETIC_OT_pick_photo_pairs(_PairOperator):
+class MIMETIC_OT_pick_photo_pairs(ClickPickLoop, _PairOperator):
     """Click on the photo where each asked landmark of the active head is (the header names it); right click or Esc
     ends. From a script: set px (x right, y down from the image's top-left corner) for one pair"""
 
@@ -73,25 +73,12 @@ class MIMETIC_OT_pick_photo_pairs(_PairOperator):
         self._area.header_text_set(f"Pair: click where {name} is on the photo; right click or Esc ends"
                                    if name else "Every landmark is paired — right click or Esc ends")
 
-    def modal(self, context, event):
+    def _click(self, x, y):
         from ..addon.photo_pairs import view_to_pixel
 
-        if event.type in {'RIGHTMOUSE', 'ESC'} and event.value == 'PRESS':
-            self._area.header_text_set(None)
-            return {'FINISHED'}
-        region = self._region
-        x, y = event.mouse_x - region.x, event.mouse_y - region.y
-        inside = 0 <= x < region.width and 0 <= y < region.height
-        if event.type == 'LEFTMOUSE' and event.value == 'PRESS' and inside:
-            px = view_to_pixel(self._picker.image, region.view2d.region_to_view(x, y))
-            if self._picker.pick(px) is None:
-                self.report({'WARNING'}, "the click is outside the photo")
-            self._header()
-            self._area.tag_redraw()
-            return {'RUNNING_MODAL'}
-        if event.type == 'LEFTMOUSE' and event.value == 'RELEASE':
-            self._header()
-        return {'PASS_THROUGH'}
+        px = view_to_pixel(self._picker.image, self._region.view2d.region_to_view(x, y))
+        if self._picker.pick(px) is None:
+            self.report({'WARNING'}, "the click is outside the photo")
 
 
 class MIMETIC_OT_select_photo_pair(_PairOperator):

@@ -518,6 +518,7 @@ def test_the_modal_pick_loop_walks_the_names_from_viewport_clicks(ball):
     op = SimpleNamespace(_picker=LandmarkPicker(ball), _area=area, _region=region, _rv3d=rv3d,
                          report=lambda kind, text: warnings.append(text))
     op._header = lambda: Pick._header(op)
+    op._click = lambda x, y: Pick._click(op, x, y)
 
     def event(kind, value, px, py, ctrl=False):
         return SimpleNamespace(type=kind, value=value, mouse_x=region.x + px, mouse_y=region.y + py, ctrl=ctrl)
