@@ -355,6 +355,22 @@ class MIMETIC_PT_photo_texture(_HeadPanel, bpy.types.Panel):
                                f"{cam['rms_px']:.2f} px RMS")
 
 
+def _pair_residuals(skin, image, count):
+    """Each stored pair's (residual px, inlier) from the head's last photo bake, when it was baked from these pairs
+    (the camera of this photo's file, with as many pairs); else None."""
+    import os
+
+    from ..addon.scene import json_property
+    from ..addon.texture import RECORD_PROPERTY
+
+    record = json_property(skin, RECORD_PROPERTY)
+    name = os.path.basename(bpy.path.abspath(image.filepath)) if image.filepath else image.name
+    for cam in (record or {}).get("cameras", []):
+        if cam.get("name") == name and len(cam.get("residuals_px", [])) == count:
+            return list(zip(cam["residuals_px"], cam["inliers"]))
+    return None
+
+
 class MIMETIC_PT_photo_pairs(bpy.types.Panel):
     """Image Editor sidebar, tab Mimetic: the pairs clicked on the photo shown, for the active head - numbered,
     each with its pixel, to redo or delete; the pick tool; export and import."""
@@ -385,10 +401,14 @@ class MIMETIC_PT_photo_pairs(bpy.types.Panel):
                 if entry.asked:
                     layout.label(text=f"Next: {entry.asked}")
                 layout.prop(entry, "focal_35mm")
+                residuals = _pair_residuals(skin, image, len(entry.pairs))
                 col = layout.column(align=True)
                 for i, pair in enumerate(entry.pairs):
                     row = col.row(align=True)
-                    row.label(text=f"{i + 1}. {pair.name}  ({pair.px[0]:.1f}, {pair.px[1]:.1f}) px")
+                    fit = "" if residuals is None else (f"  {residuals[i][0]:.1f} px" +
+                                                        ("" if residuals[i][1] else " (rejected)"))
+                    row.label(text=f"{i + 1}. {pair.name}  ({pair.px[0]:.0f}, {pair.px[1]:.0f}){fit}",
+                              icon='NONE' if residuals is None or residuals[i][1] else 'ERROR')
                     row.operator("mimetic.select_photo_pair", text="", icon='FILE_REFRESH').name = pair.name
                     row.operator("mimetic.remove_photo_pair", text="", icon='X').name = pair.name
         row = layout.row(align=True)

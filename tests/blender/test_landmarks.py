@@ -104,6 +104,10 @@ class Layout:
 
     row = column
 
+    def prop(self, data, name, **kwargs):
+        assert name in data.bl_rna.properties.keys(), name
+        self.calls.append(("prop", name))
+
     def separator(self):
         pass
 

@@ -192,6 +192,22 @@ def test_pairs_picked_in_the_image_editor_bake_like_a_pairs_file(addon, photo_se
     report = texture.bake_photo_texture(skin, resolution=256)
     cal = {c["photo"]: c for c in report["texture"]["calibration"]}
     assert {k: cal[k]["pairs"] for k in picked} == {k: len(v) for k, v in picked.items()}
+    # The panels (drawn into a recording layout: background Blender draws nothing): the last photo's pairs, numbered,
+    # each with its residual from the bake; the texture's cameras.
+    from types import SimpleNamespace
+
+    from tests.blender.test_landmarks import Layout
+
+    layout = Layout()
+    ctx = SimpleNamespace(active_object=skin, space_data=SimpleNamespace(image=image))
+    assert addon.types.MIMETIC_PT_photo_pairs.poll(ctx)
+    addon.types.MIMETIC_PT_photo_pairs.draw(SimpleNamespace(layout=layout), ctx)
+    rows = [c[1] for c in layout.calls if c[0] == "label" and c[1][:1].isdigit()]
+    last = doc["photos"][2]["file"]
+    assert len(rows) == len(picked[last]) and rows[0].startswith("1. ") and all(" px" in r for r in rows)
+    layout = Layout()
+    addon.types.MIMETIC_PT_photo_texture.draw(SimpleNamespace(layout=layout), ctx)
+    assert sum(1 for c in layout.calls if c[0] == "label" and "px RMS" in c[1]) == 3
     # Exported, the pairs are a pairs file; imported into the head again, they are what was picked.
     out = s["tmp"] / "photos" / "picked.json"
     assert export_pairs(skin, str(out)) == sum(len(v) for v in picked.values())
