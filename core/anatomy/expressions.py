@@ -34,7 +34,8 @@ EXPRESSIONS = (
                note="zygomatici pull the lip corners up and back; a little levator and buccinator"),
     # Paper §5.1: "during the articulation of an /f/, the upper lip is protruded much more than the lower lip"; the
     # lower lip rises to the upper teeth (contraction draws it in toward the axis).
-    Expression("f", "/f/", {"orbicularis_oris_upper.protrusion": 0.85, "orbicularis_oris_lower.protrusion": 0.1,
+    # (Protrusions are shares of the sphincters' max_protrusion, 18 mm since issue 14; these were 0.85 and 0.1 of 9.)
+    Expression("f", "/f/", {"orbicularis_oris_upper.protrusion": 0.425, "orbicularis_oris_lower.protrusion": 0.05,
                             "orbicularis_oris_lower": 0.35, **_both("levator_labii_superioris", 0.3)},
                jaw_rotation=math.radians(4.0),
                note="upper lip protruded much more than the lower (paper §5.1), lower lip drawn up, slight jaw"),

@@ -27,6 +27,8 @@ FDI numbering: quadrant 1 upper right (-X), 2 upper left (+X), 3 lower left (+X)
 incisor ... 8 third molar.
 """
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 import numpy.typing as npt
 
@@ -34,6 +36,9 @@ from ..errors import MimeticError
 from ..geometry.mesh import TriMesh
 from ..geometry.tube import pole_ring_faces
 from .reference import ARCH_BACK_Y, ARCH_FRONT_Y, ARCH_HALF_WIDTH, OCCLUSAL_Z_BACK, OCCLUSAL_Z_FRONT
+
+if TYPE_CHECKING:
+    from .head import Head
 
 # Wheeler Table 1-1, mm: (crown length, MD crown, MD at cervix, LL crown, LL at cervix) for teeth 1..8.
 CROWN_TABLE = {
@@ -347,3 +352,39 @@ def build_teeth(jaw: str = "upper") -> TriMesh:
             offset += len(v)
     return TriMesh(np.concatenate(all_v), np.concatenate(all_f), f"teeth_{jaw}",
                    attributes={"tooth": np.concatenate(ids), "gap": gap, "arch_centres": arch_centres})
+
+
+# FDI numbers of the upper central incisors, whose incisal edges the lower lip meets in /f v/.
+UPPER_CENTRAL_INCISORS = (11, 21)
+# A crown's incisal edge: its faces whose vertices all lie within this height of the crown's lowest point (m).
+INCISAL_BAND = 0.0015
+
+
+def incisal_edges(head: "Head") -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    """The upper central incisors' incisal edges of a head, or None when it has no upper teeth: (edge vertices
+    (a, 3) float64 metres head frame, edge faces (b, 3) int64, crown vertices (c, 3), crown faces (d, 3)) — the
+    edges are each crown's faces within INCISAL_BAND of its lowest point, the crowns whole (for inside tests).
+    Raises MimeticError when the teeth lack per-face tooth numbers or a central incisor."""
+    teeth = head.parts.get("teeth_upper")
+    if teeth is None:
+        return None
+    tooth = teeth.attributes.get("tooth") if teeth.attributes else None
+    if tooth is None:
+        raise MimeticError(f"head '{head.name}': its upper teeth carry no per-face tooth numbers "
+                           f"(core.anatomy.teeth.build_teeth writes them)")
+    edge_f, crown_f = [], []
+    z = teeth.vertices[:, 2]                     # skull frame: +Z up, crowns point down
+    for fdi in UPPER_CENTRAL_INCISORS:
+        f = teeth.faces[tooth == fdi]
+        if len(f) == 0:
+            raise MimeticError(f"head '{head.name}': its upper teeth lack tooth {fdi}")
+        low = z[f].min()
+        edge_f.append(f[np.all(z[f] <= low + INCISAL_BAND, axis=1)])
+        crown_f.append(f)
+    out = []
+    for f in (np.concatenate(edge_f), np.concatenate(crown_f)):
+        used = np.unique(f)
+        remap = np.full(len(teeth.vertices), -1, np.int64)
+        remap[used] = np.arange(len(used))
+        out += [np.asarray(head.to_head(teeth.vertices[used]), np.float64), remap[f]]
+    return out[0], out[1], out[2], out[3]

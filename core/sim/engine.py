@@ -12,10 +12,13 @@ mandible's head-frame 4x4 transform while the jaw is away from rest, as core.sim
 with weight > 0 gets a zero-rest-length spring of stiffness material.muscle_stiffness × weight to its target.
 Weights must be zero where no muscle with a non-zero value pulls: those nodes are left out.
 
-Lip contact. The key LIP_SEAL of the muscles dict (not passed to the drive) is the seal s in [0, 1] of the lip
-contact (core.sim.lip_contact): on a skin with a mouth opening, s > 0 pulls the two lips' contact lines together with
-zero-length springs refreshed every frame and, once s passes lip_contact.SNAP_FROM, projects them onto each other at
-the end of the frame.
+Lip contact. The key LIP_SEAL of the muscles dict (not passed to the drive) is the seal s in [0, 1] of the lip contact
+(core.sim.lip_contact): on a skin with a mouth opening, s > 0 pulls the two lips' contact lines together with
+zero-length springs refreshed every frame and, once s passes lip_contact.SNAP_FROM, projects them onto each other at the
+end of the frame; the key LIP_ROUND (rounding, in [0, 1]) presses only the lips' lateral parts together, the middle
+left open (a round opening). Likewise the key LIP_TEETH is the lip–teeth contact τ in [0, 1] (core.sim.lip_teeth): τ
+> 0 pulls the lower lip's edge onto the upper incisors' incisal edges (a labiodental), projected there past SNAP_FROM;
+it is found on first use.
 
 Economy. Only the skin the scene needs is simulated: nodes with a muscle spring, nodes tied to the mandible while the
 jaw is away from rest, nodes still moving back to rest, grown by a margin along the surface. Every other node is
@@ -38,7 +41,7 @@ from numpy.typing import ArrayLike, DTypeLike
 from ..anatomy.jaw import jaw_pose
 from ..errors import MimeticError
 from ..geometry.affine import invert_affine, invert_linear
-from . import lip_contact, stability
+from . import lip_contact, lip_teeth, stability
 from .integrators import METHODS, System, warm_up
 from .skin import DEEP, MANDIBLE, NO_WALL_GAP, Material, SkinNetwork, build_network
 
@@ -60,6 +63,11 @@ WALL_REFRESH = 0.004
 STATIC_WALL_ROUNDS = 8
 # The muscles-dict key of the lip contact's seal (module docstring).
 LIP_SEAL = "lip_seal"
+# The muscles-dict key of the lip–teeth contact (module docstring).
+LIP_TEETH = "lip_teeth"
+# The muscles-dict key of the lips' rounding (the lip contact's lateral parts only, module docstring).
+LIP_ROUND = "lip_round"
+CONTACT_KEYS = (LIP_SEAL, LIP_TEETH, LIP_ROUND)
 # Rounds of the static solve in which the lip contact's midpoints are found again (each a Newton solve).
 STATIC_SEAL_ROUNDS = 4
 # A node counts as back at rest (and may be frozen) within these.
@@ -157,9 +165,14 @@ class Engine:
         self._km = np.zeros(net.n)
         self._muscle_nodes = np.zeros(0, np.int64)
         self._params = {"muscles": {}, "jaw_rotation": 0.0, "jaw_translation": 0.0}
-        # The lip contact (None without a mouth opening), its seal and its springs: (n,) N/m and (n, 3) targets.
+        # The lip contact (None without a mouth opening), its seal, the lip–teeth contact (found on first use) and
+        # its τ, and the two contacts' springs summed: (n,) N/m and (n, 3) targets.
         self.lips = lip_contact.lip_contact_of(head)
         self._seal = 0.0
+        self._round = 0.0
+        self._teeth_contact: lip_teeth.LipTeeth | None = None
+        self._teeth_found = False
+        self._touch = 0.0
         self._kc = np.zeros(net.n)
         self._tc = net.rest.copy()
         self.jaw = jaw_pose(head)
@@ -204,7 +217,9 @@ class Engine:
         """Parameters for the coming frames. muscles: dict passed to the drive (None: all relaxed). jaw_rotation
         (rad, positive opens), jaw_translation (m, positive forward): see core.anatomy.jaw."""
         muscles = dict(muscles or {})
-        seal = _seal_of(muscles)
+        seal = _contact_of(muscles, LIP_SEAL)
+        touch = _contact_of(muscles, LIP_TEETH)
+        rounding = _contact_of(muscles, LIP_ROUND)
         pose = jaw_pose(self.head, jaw_rotation, jaw_translation)
         previous = self.jaw
         self.jaw = pose
@@ -217,8 +232,10 @@ class Engine:
                         "jaw_translation": float(jaw_translation)}
         self._target, self._km, self._muscle_nodes = targets, km, muscle_nodes
         self._seal = seal
+        self._touch = touch
+        self._round = rounding
         self._sync()
-        self._set_seal_springs(self._x)
+        self._set_contact_springs(self._x)
         self._att = self._attachments(pose)
         self._update_region(self._needed(include_unsettled=True))
 
@@ -226,17 +243,47 @@ class Engine:
     def params(self) -> dict[str, Any]:
         return {k: (dict(v) if isinstance(v, dict) else v) for k, v in self._params.items()}
 
-    def _set_seal_springs(self, x):
-        """The lip contact's springs for the current seal, toward the contact lines' midpoints on positions x."""
+    @property
+    def teeth_contact(self) -> lip_teeth.LipTeeth | None:
+        """The lip–teeth contact (core.sim.lip_teeth), found on first use; None without a mouth opening or teeth."""
+        if not self._teeth_found:
+            self._teeth_contact = lip_teeth.lip_teeth_of(self.head)
+            self._teeth_found = True
+        return self._teeth_contact
+
+    def _sealing(self):
+        return self.lips is not None and (self._seal > 0.0 or self._round > 0.0)
+
+    def _strength(self):
+        """(k,) the lip contact's per-node strength for the current seal and rounding."""
+        assert self.lips is not None
+        return self.lips.strength(self._seal, self._round)
+
+    def _touching(self):
+        return self._touch > 0.0 and self.teeth_contact is not None
+
+    def _set_contact_springs(self, x):
+        """The contacts' springs for the current seal and τ on positions x: the lip contact's toward the contact
+        lines' midpoints, the lip–teeth contact's toward the incisal edges; where both pull a node, one spring of
+        their summed stiffness toward their stiffness-weighted mean target (the same force)."""
         self._kc[:] = 0.0
-        if self.lips is None or self._seal <= 0.0:
-            return
-        nodes = self.lips.nodes
-        self._kc[nodes] = self._seal * lip_contact.STIFFNESS
-        self._tc[nodes] = self.lips.midpoints(x)
+        if self._sealing():
+            assert self.lips is not None
+            nodes = self.lips.nodes
+            self._kc[nodes] = self._strength() * lip_contact.STIFFNESS
+            self._tc[nodes] = self.lips.midpoints(x)
+        if self._touching():
+            teeth = self.teeth_contact
+            assert teeth is not None
+            nodes = teeth.nodes
+            k = self._touch * teeth.weight * lip_teeth.STIFFNESS
+            k0 = self._kc[nodes]
+            total = k0 + k
+            self._tc[nodes] = (k0[:, None] * self._tc[nodes] + k[:, None] * teeth.targets(x)) / total[:, None]
+            self._kc[nodes] = total
 
     def _muscle_springs(self, muscles):
-        muscles = {k: v for k, v in muscles.items() if k != LIP_SEAL}
+        muscles = {k: v for k, v in muscles.items() if k not in CONTACT_KEYS}
         net = self.network
         target = net.rest.copy()
         km = np.zeros(net.n)
@@ -481,8 +528,12 @@ class Engine:
         net = self.network
         need = np.zeros(net.n, bool)
         need[self._muscle_nodes] = True
-        if self.lips is not None and self._seal > 0.0:
+        if self._sealing():
+            assert self.lips is not None
             need[self.lips.nodes] = True
+        if self._touching():
+            assert self._teeth_contact is not None
+            need[self._teeth_contact.nodes] = True
         jaw = self._has_mandible and not self.jaw.is_rest
         if jaw:
             need |= self._near_mandible | self._att.pushed
@@ -587,11 +638,12 @@ class Engine:
         assert self._xs is not None and self._vs is not None  # made with the system
         self._ensure_compiled()
         t0 = time.perf_counter()
-        sealing = self.lips is not None and self._seal > 0.0
+        sealing = self._sealing() or self._touching()
         if sealing:
-            # The contact springs pull toward where the lips meet now (the midpoints move with the lips).
+            # The contact springs pull toward where the lips meet now (the midpoints move with the lips), and the
+            # lower lip toward the incisal edges' point nearest to it now.
             self._sync()
-            self._set_seal_springs(self._x)
+            self._set_contact_springs(self._x)
             self._system.set_pulls(*self._pulls(self._active))
             self.stats.lip_contact_s += time.perf_counter() - t0
         report = self.guard.frame(self._system, self._xs, self._vs, dt, self.integrator, self._bound)
@@ -627,15 +679,22 @@ class Engine:
         return self.positions
 
     def _close_lips(self):
-        """The lip contact's projection at the end of a frame (core.sim.lip_contact.LipContact.project), written
-        back into the compact state."""
-        share = lip_contact.closure(self._seal)
-        if share <= 0.0 or self.lips is None:
+        """The contacts' projections at the end of a frame (core.sim.lip_contact.LipContact.project, then
+        core.sim.lip_teeth.LipTeeth.project), written back into the compact state."""
+        if self._sealing():
+            assert self.lips is not None
+            self._project_contact(self.lips, lip_contact.closure(self._strength()))
+        if self._touching():
+            assert self._teeth_contact is not None
+            self._project_contact(self._teeth_contact, lip_contact.closure(self._touch))
+
+    def _project_contact(self, contact, share):
+        if np.max(share) <= 0.0:
             return
         assert self._system is not None and self._xs is not None and self._vs is not None
         self._sync()
-        nodes = self.lips.nodes
-        if self.lips.project(self._x, self._v, share, self._mask):
+        nodes = contact.nodes
+        if contact.project(self._x, self._v, share, self._mask):
             local = np.full(self.network.n, -1, np.int64)
             local[self._active] = np.arange(len(self._active))
             li = local[nodes]
@@ -706,14 +765,14 @@ class Engine:
         muscles = dict(p["muscles"] if muscles is None else (muscles or {}))
         jaw_rotation = p["jaw_rotation"] if jaw_rotation is None else jaw_rotation
         jaw_translation = p["jaw_translation"] if jaw_translation is None else jaw_translation
-        saved = (self.jaw, self._target, self._km, self._muscle_nodes, self._att, self._seal, self._kc.copy(),
-                 self._tc.copy())
+        saved = (self.jaw, self._target, self._km, self._muscle_nodes, self._att, self._seal, self._touch,
+                 self._round, self._kc.copy(), self._tc.copy())
         t0 = time.perf_counter()
         try:
             x, info = self._solve_static(muscles, jaw_pose(self.head, jaw_rotation, jaw_translation), tol)
         finally:
-            (self.jaw, self._target, self._km, self._muscle_nodes, self._att, self._seal, self._kc,
-             self._tc) = saved
+            (self.jaw, self._target, self._km, self._muscle_nodes, self._att, self._seal, self._touch, self._round,
+             self._kc, self._tc) = saved
         info["wall_s"] = time.perf_counter() - t0
         self.stats.static = info
         if adopt:
@@ -727,8 +786,10 @@ class Engine:
     def _solve_static(self, muscles, pose, tol):
         self.jaw = pose
         self._target, self._km, self._muscle_nodes = self._muscle_springs(muscles)
-        self._seal = _seal_of(muscles)
-        self._set_seal_springs(self.network.rest)
+        self._seal = _contact_of(muscles, LIP_SEAL)
+        self._touch = _contact_of(muscles, LIP_TEETH)
+        self._round = _contact_of(muscles, LIP_ROUND)
+        self._set_contact_springs(self.network.rest)
         self._att = self._attachments(pose, self.network.rest, reuse=False)
         need = self._needed(include_unsettled=False)
         net = self.network
@@ -775,20 +836,25 @@ class Engine:
                 system.set_walls(*self._walls(idx))
                 system.project(xs, vs)
             x[idx] = system.free(xs)
-            if self.lips is not None and self._seal > 0.0:
-                # The lip contact's midpoints follow the solution: found again and solved again, then the
-                # projection closes what is left (as at the end of a frame).
+            if self._sealing() or self._touching():
+                # The contacts' targets follow the solution: found again and solved again, then the projections
+                # close what is left (as at the end of a frame).
                 for _ in range(STATIC_SEAL_ROUNDS):
-                    self._set_seal_springs(x)
+                    self._set_contact_springs(x)
                     system.set_pulls(*self._pulls(idx))
                     info = system.equilibrium(xs, tol=tol)
                     system.project(xs, vs)
                     x[idx] = system.free(xs)
-                if self.lips.project(x, np.zeros_like(x), lip_contact.closure(self._seal), need):
-                    xf = xs[:3 * system.n_free].reshape(-1, 3)
-                    xf[:] = x[idx]
-                    system.project(xs, vs)
-                    x[idx] = system.free(xs)
+                shares = ((self.lips, lip_contact.closure(self._strength()) if self._sealing() else 0.0),
+                          (self._teeth_contact, lip_contact.closure(self._touch) if self._touching() else 0.0))
+                for contact, share in shares:
+                    if contact is None or np.max(share) <= 0.0:
+                        continue
+                    if contact.project(x, np.zeros_like(x), share, need):
+                        xf = xs[:3 * system.n_free].reshape(-1, 3)
+                        xf[:] = x[idx]
+                        system.project(xs, vs)
+                        x[idx] = system.free(xs)
             info["wall_refreshes"] = refreshed
             info["unsettled_walls"] = unsettled
         info["active_nodes"] = int(len(idx))
@@ -809,16 +875,16 @@ def _interpolate(vertices, tri, vertex_values, points):
             + wc[:, None] * vertex_values[tri[:, 2]])
 
 
-def _seal_of(muscles):
-    """The lip contact's seal in a muscles dict (LIP_SEAL, default 0), checked: a number in [0, 1]."""
-    value = muscles.get(LIP_SEAL, 0.0)
+def _contact_of(muscles, key):
+    """A contact's value in a muscles dict (a key of CONTACT_KEYS, default 0), checked: a number in [0, 1]."""
+    value = muscles.get(key, 0.0)
     try:
-        seal = float(value)
+        out = float(value)
     except (TypeError, ValueError):
-        raise MimeticError(f"engine: '{LIP_SEAL}' must be a number in [0, 1], got {value!r}") from None
-    if not (math.isfinite(seal) and -1e-9 <= seal <= 1.0 + 1e-9):
-        raise MimeticError(f"engine: '{LIP_SEAL}' must be in [0, 1], got {seal:g}")
-    return min(max(seal, 0.0), 1.0)
+        raise MimeticError(f"engine: '{key}' must be a number in [0, 1], got {value!r}") from None
+    if not (math.isfinite(out) and -1e-9 <= out <= 1.0 + 1e-9):
+        raise MimeticError(f"engine: '{key}' must be in [0, 1], got {out:g}")
+    return min(max(out, 0.0), 1.0)
 
 
 def _nonzero(value):

@@ -18,6 +18,12 @@ After the frame a projection closes what the springs leave (the other tissue pul
 millimetre): each pair is moved onto its midpoint by the share `closure(s)` — 0 below SNAP_FROM, 1 from SNAP_FULL —
 velocities to their common mean (an inelastic contact). A projection adds no stiffness: it cannot make the explicit
 step unstable.
+
+Rounding (/uw ow w/; the `lip_round` parameter r in [0, 1]): the sphincter purses the lips (paper §5.1), their lateral
+parts pressed together and the middle left open, so the opening seen from the front is round, not the slit between
+the corners. The same pairs carry it: a node's strength is max(s, r · round_weight), round_weight rising (smoothstep)
+from 0 at ROUND_OPEN to 1 at ROUND_FULL of the half mouth width from the middle (at rest); springs and projection
+take each node's strength where they took the seal.
 """
 
 from dataclasses import dataclass
@@ -36,19 +42,35 @@ STIFFNESS = 200.0
 # The projection's share against the seal: none below SNAP_FROM (the lips only approach), all from SNAP_FULL.
 SNAP_FROM = 0.5
 SNAP_FULL = 0.8
+# Rounding: the lips stay apart within ROUND_OPEN of the half mouth width from the middle, are pressed together from
+# ROUND_FULL outward (fractions of the half width at rest): the opening of a /uw/ is ~ROUND_OPEN..ROUND_FULL of the
+# mouth's width, ~10-15 mm of ~42 (lip apertures of /u/: 10-15 mm wide, 3-6 mm high).
+ROUND_OPEN = 0.1
+ROUND_FULL = 0.45
 
 
 @dataclass(frozen=True)
 class LipContact:
     """The lip contact of one skin. nodes: (k,) int64 contact vertices (both edges, corners left out); j0, j1: (k,)
     int64 the partner segment's ends on the other edge; w: (k,) float64 the weight of j1 (the partner point is
-    (1 - w) x[j0] + w x[j1]); upper: (k,) bool, which nodes are on the upper lip."""
+    (1 - w) x[j0] + w x[j1]); upper: (k,) bool, which nodes are on the upper lip; lateral: (k,) float64 each node's
+    distance from the middle of the mouth at rest, in half mouth widths (0 in the middle, 1 at a corner)."""
 
     nodes: np.ndarray
     j0: np.ndarray
     j1: np.ndarray
     w: np.ndarray
     upper: np.ndarray
+    lateral: np.ndarray
+
+    def strength(self, seal: float, rounding: float = 0.0) -> np.ndarray:
+        """(k,) float64 in [0, 1]: how hard each node is pressed onto its partner for a seal and a rounding (module
+        docstring)."""
+        out = np.full(len(self.nodes), float(seal))
+        if rounding > 0.0:
+            t = np.clip((self.lateral - ROUND_OPEN) / (ROUND_FULL - ROUND_OPEN), 0.0, 1.0)
+            out = np.maximum(out, rounding * t * t * (3.0 - 2.0 * t))
+        return out
 
     def partners(self, x: np.ndarray) -> np.ndarray:
         """(k, 3) float64: each contact node's partner point on the other edge, on skin positions x (n, 3)."""
@@ -58,28 +80,29 @@ class LipContact:
         """(k, 3) float64: where each contact node and its partner meet, on skin positions x (n, 3)."""
         return 0.5 * (x[self.nodes] + self.partners(x))
 
-    def project(self, x: np.ndarray, v: np.ndarray, share: float, movable: np.ndarray) -> int:
-        """Move each contact node `share` of the way onto its midpoint, in place on x, v (n, 3); the velocity of a
-        moved node becomes the mean of its own and its partner's. Only nodes with movable (n,) True move (the
-        engine's simulated ones). Returns how many moved."""
-        if share <= 0.0:
-            return 0
-        ok = movable[self.nodes]
+    def project(self, x: np.ndarray, v: np.ndarray, share: "float | np.ndarray", movable: np.ndarray) -> int:
+        """Move each contact node `share` (a number, or (k,) one per node) of the way onto its midpoint, in place on
+        x, v (n, 3); the velocity of a moved node becomes the mean of its own and its partner's. Only nodes with
+        movable (n,) True and a share > 0 move (the engine's simulated ones). Returns how many moved."""
+        share = np.broadcast_to(np.asarray(share, np.float64), self.nodes.shape)
+        ok = movable[self.nodes] & (share > 0.0)
         if not ok.any():
             return 0
         mid = self.midpoints(x)
         pv = (1.0 - self.w)[:, None] * v[self.j0] + self.w[:, None] * v[self.j1]
         idx = self.nodes[ok]
-        x[idx] += share * (mid[ok] - x[idx])
-        v[idx] += share * (0.5 * (v[idx] + pv[ok]) - v[idx])
+        sh = share[ok][:, None]
+        x[idx] += sh * (mid[ok] - x[idx])
+        v[idx] += sh * (0.5 * (v[idx] + pv[ok]) - v[idx])
         return int(ok.sum())
 
 
-def closure(seal: float) -> float:
-    """The projection's share for a seal in [0, 1]: 0 up to SNAP_FROM, rising smoothly (smoothstep) to 1 at
-    SNAP_FULL."""
-    t = min(max((seal - SNAP_FROM) / (SNAP_FULL - SNAP_FROM), 0.0), 1.0)
-    return t * t * (3.0 - 2.0 * t)
+def closure(seal: "float | np.ndarray") -> "float | np.ndarray":
+    """The projection's share for a seal (or per-node strengths, an array) in [0, 1]: 0 up to SNAP_FROM, rising
+    smoothly (smoothstep) to 1 at SNAP_FULL."""
+    t = np.clip((np.asarray(seal, np.float64) - SNAP_FROM) / (SNAP_FULL - SNAP_FROM), 0.0, 1.0)
+    out = t * t * (3.0 - 2.0 * t)
+    return float(out) if out.ndim == 0 else out
 
 
 def _fractions(chain, v):
@@ -109,6 +132,10 @@ def lip_contact_of(head: "Head") -> LipContact | None:
     ui, li = upper[1:-1], lower[1:-1]
     a0, a1, aw = _pair(upper, lower, v)
     b0, b1, bw = _pair(lower, upper, v)
-    return LipContact(np.concatenate([ui, li]).astype(np.int64), np.concatenate([a0, b0]).astype(np.int64),
+    nodes = np.concatenate([ui, li]).astype(np.int64)
+    corner_r, corner_l = v[upper[0]], v[upper[-1]]
+    half = 0.5 * float(np.linalg.norm(corner_l - corner_r))
+    lateral = np.abs((v[nodes] - 0.5 * (corner_r + corner_l)) @ (corner_l - corner_r)) / max(2.0 * half * half, 1e-24)
+    return LipContact(nodes, np.concatenate([a0, b0]).astype(np.int64),
                       np.concatenate([a1, b1]).astype(np.int64), np.concatenate([aw, bw]),
-                      np.concatenate([np.ones(len(ui), bool), np.zeros(len(li), bool)]))
+                      np.concatenate([np.ones(len(ui), bool), np.zeros(len(li), bool)]), lateral)

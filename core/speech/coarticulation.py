@@ -28,6 +28,10 @@ the jaw rotation angle"), on the default muscle set (core/data/muscles.toml):
     depressor_labii_inferioris          depressor_labii_inferioris_L and _R together, [0, 1]: lowers the lower lip
     lip_seal                            the lips pressed together, [0, 1]: the engine's lip contact
                                         (core.sim.lip_contact) pulls their contact lines onto one (bilabial closure)
+    lip_teeth                           the lower lip against the upper incisors, [0, 1]: the engine's lip–teeth
+                                        contact (core.sim.lip_teeth) puts its edge on their incisal edges (/f v/)
+    lip_round                           the lips rounded, [0, 1]: the lip contact presses their lateral parts
+                                        together and leaves the middle open (a round opening, /uw ow w/)
     jaw_rotation                        radians of opening about the TMJ axis, [0, core.anatomy.jaw.ROTATION_RANGE max]
 
 and the tongue's (core.anatomy.tongue_shapes, JALI-style; not engine parameters: they shape the tongue mesh, in the
@@ -64,12 +68,14 @@ from .phones import Segment
 DEFAULT_ARTICULATION = Path(__file__).parents[1] / "data" / "coarticulation.toml"
 
 BILATERAL = ("buccinator", "levator_labii_superioris", "depressor_labii_inferioris")
-# The lip contact's seal (core.sim.engine.LIP_SEAL): goes to the engine with the muscles.
+# The lip contact's seal and the lip–teeth contact (core.sim.engine.LIP_SEAL, LIP_TEETH): go to the engine with the
+# muscles.
 LIP_SEAL = "lip_seal"
+LIP_TEETH = "lip_teeth"
+LIP_ROUND = "lip_round"
 # What the face engine takes (engine_params); the tongue's parameters follow them.
-ENGINE_PARAMETERS = ("orbicularis_oris_upper", "orbicularis_oris_upper.protrusion",
-                     "orbicularis_oris_lower", "orbicularis_oris_lower.protrusion") + BILATERAL + (LIP_SEAL,
-                                                                                                   "jaw_rotation")
+ENGINE_PARAMETERS = ("orbicularis_oris_upper", "orbicularis_oris_upper.protrusion", "orbicularis_oris_lower",
+                     "orbicularis_oris_lower.protrusion", *BILATERAL, LIP_SEAL, LIP_TEETH, LIP_ROUND, "jaw_rotation")
 PARAMETERS = ENGINE_PARAMETERS + TONGUE_PARAMETERS
 # Allowed target range of each parameter.
 RANGES = {p: ((-1.0, 1.0) if p.endswith(".protrusion") else (0.0, 1.0)) for p in PARAMETERS}

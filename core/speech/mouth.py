@@ -21,6 +21,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ..anatomy.lips import opening_edges
+from ..anatomy.teeth import incisal_edges
 from ..errors import MimeticError
 
 if TYPE_CHECKING:
@@ -28,10 +29,6 @@ if TYPE_CHECKING:
 
 UP = np.array([0.0, 0.0, 1.0])
 FORWARD = np.array([0.0, -1.0, 0.0])
-# FDI numbers of the upper central incisors, whose incisal edges the lower lip meets in /f v/.
-UPPER_CENTRAL_INCISORS = (11, 21)
-# A crown's incisal edge: its faces whose vertices all lie within this height of the crown's lowest point (m).
-INCISAL_BAND = 0.0015
 # The lower lip's part that meets the teeth: the points within this fraction of the half mouth width of the midline.
 CENTRAL_FRACTION = 0.5
 LIP_LANDMARKS = ("upper_lip", "lower_lip", "lip_corner_L", "lip_corner_R")
@@ -96,8 +93,8 @@ def mouth_of(head: "Head | Mouth") -> Mouth:
                            & (rel @ FORWARD >= 0.0))[0]
     if len(patch) == 0:
         patch = np.array([head.skin.faces[lms["lower_lip"][0]][int(np.argmax(lms["lower_lip"][1]))]])
-    incisal = _incisal_edges(head)
-    return Mouth(head, lms, upper, lower, patch, *incisal)
+    incisal = incisal_edges(head)
+    return Mouth(head, lms, upper, lower, patch, *(incisal or (None,) * 4))
 
 
 def _unit(v):
@@ -105,35 +102,6 @@ def _unit(v):
     if n < 1e-12:
         raise MimeticError("the lip corners coincide: cannot orient the mouth")
     return v / n
-
-
-def _incisal_edges(head):
-    """(edge vertices, edge faces, crown vertices, crown faces) of the upper central incisors in the head frame, or
-    four Nones when the head has no upper teeth."""
-    teeth = head.parts.get("teeth_upper")
-    if teeth is None:
-        return None, None, None, None
-    tooth = teeth.attributes.get("tooth") if teeth.attributes else None
-    if tooth is None:
-        raise MimeticError(f"head '{head.name}': its upper teeth carry no per-face tooth numbers "
-                           f"(core.anatomy.teeth.build_teeth writes them)")
-    edge_f, crown_f = [], []
-    for fdi in UPPER_CENTRAL_INCISORS:
-        f = teeth.faces[tooth == fdi]
-        if len(f) == 0:
-            raise MimeticError(f"head '{head.name}': its upper teeth lack tooth {fdi}")
-        z = teeth.vertices[:, 2]                     # skull frame: +Z up, crowns point down
-        low = z[f].min()
-        edge_f.append(f[np.all(z[f] <= low + INCISAL_BAND, axis=1)])
-        crown_f.append(f)
-    edge_f, crown_f = np.concatenate(edge_f), np.concatenate(crown_f)
-    out = []
-    for f in (edge_f, crown_f):
-        used = np.unique(f)
-        remap = np.full(len(teeth.vertices), -1, np.int64)
-        remap[used] = np.arange(len(used))
-        out += [head.to_head(teeth.vertices[used]), remap[f]]
-    return tuple(out)
 
 
 def _frames(positions, n):
@@ -280,6 +248,11 @@ def open_area(vertices: ArrayLike, faces: ArrayLike, loop: ArrayLike, pixel: flo
     Only the skin in front of the hole counts: triangles with a vertex at most `depth` (m) behind the loop's deepest
     point (+Y is back), so that the back of the head, seen through the opening in a projection, does not close it.
     The hole is taken as the only uncovered part of that box (true of a mouth inside a face)."""
+    return float(_uncovered(vertices, faces, loop, pixel, depth).sum()) * pixel * pixel
+
+
+def _uncovered(vertices, faces, loop, pixel, depth):
+    """(X, Z) bool raster of open_area: True where no triangle covers the pixel's centre."""
     v = np.asarray(vertices, float)
     f = np.asarray(faces, np.int64)
     xz = v[:, [0, 2]]
@@ -309,7 +282,7 @@ def open_area(vertices: ArrayLike, faces: ArrayLike, loop: ArrayLike, pixel: flo
         eps = 1e-9
         inside = (w0 >= -eps) & (w1 >= -eps) & (1.0 - w0 - w1 >= -eps)
         covered[i0:i1, j0:j1] |= inside
-    return float((~covered).sum()) * pixel * pixel
+    return ~covered
 
 
 def mouth_open_area(head: "Head | Mouth", positions: ArrayLike, pixel: float = AREA_PIXEL,
@@ -327,6 +300,37 @@ def mouth_open_area(head: "Head | Mouth", positions: ArrayLike, pixel: float = A
     if x.ndim == 2:
         return open_area(x, faces, loop, pixel, depth)
     return np.array([open_area(xi, faces, loop, pixel, depth) for xi in x])
+
+
+def opening_shape(vertices: ArrayLike, faces: ArrayLike, loop: ArrayLike, pixel: float = AREA_PIXEL,
+                  depth: float = AREA_DEPTH) -> tuple[float, float, float]:
+    """The largest open part of a hole seen from the front (the raster of open_area, its 8-connected pieces): (area
+    m², width m — its extent across (X) —, height m — its tallest column (Z)). (0, 0, 0) when nothing is open. A
+    slit is wide and low; a rounded mouth's opening is narrow and about half as high as it is wide."""
+    import cv2
+
+    open_ = _uncovered(vertices, faces, loop, pixel, depth)
+    if not open_.any():
+        return 0.0, 0.0, 0.0
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(open_.astype(np.uint8), connectivity=8)
+    best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    part = labels == best
+    columns = part.sum(axis=1)                     # per X column, the open pixels along Z
+    xs = np.nonzero(columns)[0]
+    return (float(part.sum()) * pixel * pixel, float(xs[-1] - xs[0] + 1) * pixel, float(columns.max()) * pixel)
+
+
+def mouth_opening(head: "Head | Mouth", positions: ArrayLike, pixel: float = AREA_PIXEL,
+                  depth: float = AREA_DEPTH) -> tuple[float, float, float]:
+    """The mouth's largest open part in the front view (opening_shape on the mouth opening's loop): (area m², width
+    m, height m). Its height over its width says how round it is. Needs a mouth opening (MimeticError on a closed
+    skin). positions: (n, 3) float64 metres."""
+    m = mouth_of(head)
+    if not m.has_opening:
+        raise MimeticError(f"head '{m.head.name}': its skin has no mouth opening to measure")
+    assert m.upper_edge is not None and m.lower_edge is not None
+    loop = np.concatenate([m.upper_edge, m.lower_edge[::-1][1:-1]])
+    return opening_shape(np.asarray(positions, float), m.head.skin.faces, loop, pixel, depth)
 
 
 def lip_protrusion(head: "Head | Mouth", positions: ArrayLike, rest: ArrayLike | None = None,
@@ -372,7 +376,7 @@ def lower_lip_to_upper_teeth(head: "Head | Mouth", positions: ArrayLike) -> floa
     m = mouth_of(head)
     if m.incisal_vertices is None:
         raise MimeticError(f"head '{m.head.name}': it has no upper teeth to measure the lower lip against")
-    # _incisal_edges gives the four together: all arrays, or all None.
+    # incisal_edges gives the four together: all arrays, or None.
     assert m.incisal_faces is not None and m.crowns_vertices is not None and m.crowns_faces is not None
     x = _frames(positions, len(m.head.skin.vertices))
     p = x[..., m.lower_patch, :]

@@ -302,8 +302,10 @@ def mouth_checks(head: "Head | Mouth", perf: Performance) -> dict[str, Any]:
     """What the phones ask of the mouth, measured on the performance at each phone's centre frame (mm; radians for
     the jaw): lip gap at /p b m/ (and, on a skin with a mouth opening, `lip_contact`: the 3-D gap between the lip
     contact lines, max and median mm, and the open area in the front view, mm², with `lip_contact_rest` the same at
-    rest), lower lip to upper incisors at /f v/, protrusion at /uw ow w/ and mouth width at
-    /iy/ against the first frame, and the jaw's opening per vowel. Phones the line lacks are left out; a head
+    rest), lower lip to upper incisors at /f v/, protrusion at /uw ow w/ (`value` the lips' mean, `upper`, `lower`,
+    `narrower_pct` how much narrower the mouth is, %, and with a mouth opening its largest open part in the front
+    view, `opening_mm2`, `opening_width_mm`, `opening_height_mm`) and mouth width at /iy/ against the first frame
+    (the rest the line starts from), and the jaw's opening per vowel. Phones the line lacks are left out; a head
     without lip landmarks (or upper teeth, for /f v/) gives what it can."""
     from . import mouth
     from .phones import VOWELS
@@ -334,10 +336,19 @@ def mouth_checks(head: "Head | Mouth", perf: Performance) -> dict[str, Any]:
             rmax, rmed = mouth.lip_contact_gap(head, perf.rest)
             out["lip_contact_rest"] = {"max": 1e3 * float(rmax), "median": 1e3 * float(rmed),
                                     "open_area_mm2": 1e6 * float(mouth.mouth_open_area(head, perf.rest))}
-        base_p = float(mouth.lip_protrusion(head, neutral, perf.rest))
-        out["protrusion_mm"] = [{"phone": p, "t": t, "value": 1e3 * (float(mouth.lip_protrusion(
-            head, frames[f], perf.rest)) - base_p)} for p, f, t in centres(ROUNDED)]
+        base = {lip: float(mouth.lip_protrusion(head, neutral, perf.rest, lip)) for lip in ("both", "upper", "lower")}
         base_w = float(mouth.mouth_width(head, neutral))
+        rounded = []
+        for p, f, t in centres(ROUNDED):
+            x = frames[f]
+            moved = {lip: 1e3 * (float(mouth.lip_protrusion(head, x, perf.rest, lip)) - base[lip]) for lip in base}
+            row = {"phone": p, "t": t, "value": moved["both"], "upper": moved["upper"], "lower": moved["lower"],
+                   "narrower_pct": 100.0 * (1.0 - float(mouth.mouth_width(head, x)) / base_w)}
+            if head.has_opening:
+                area, width, height = mouth.mouth_opening(head, x)
+                row.update(opening_mm2=1e6 * area, opening_width_mm=1e3 * width, opening_height_mm=1e3 * height)
+            rounded.append(row)
+        out["protrusion_mm"] = rounded
         out["spread_mm"] = [{"phone": p, "t": t, "value": 1e3 * (float(mouth.mouth_width(head, frames[f])) - base_w)}
                             for p, f, t in centres(SPREAD)]
     except MimeticError as e:

@@ -20,6 +20,11 @@ spoken by espeak-ng, on the generic head in Blender (the bpy wheel):
 (f) alignment of recorded voice (PocketSphinx) against references independent of it: greasy_us1.wav against its
     MBROLA score, espeak-ng speech against its own phone events (phone boundaries: median and 90th percentile), and
     the two recordings of a person (no timings exist): how far the aligned words run outside the voiced region.
+(g) the mouth at the labiodentals and the rounded vowels of held-out lines (MOUTH_TEXTS, espeak-ng; the bake
+    report's mouth figures, core.speech.mouth): lower lip to the upper incisal edges at every /f v/; at every
+    /uw ow w/ both lips' protrusion against rest, how much narrower the mouth is, and its largest open part in the
+    front view (width x height); the issue 14 targets (>= 90 % of /f v/ within 1 mm; at /uw ow/ both lips >= 3 mm
+    forward, >= 15 % narrower, a round opening: <= 20 mm wide and at least 0.3 times as high) as yes/no lines.
 """
 
 import json
@@ -46,6 +51,9 @@ RECORDINGS = (("arctic_a0001.wav", "Author of the danger trail, Philip Steels, e
               ("arctic_a0002.wav", "Not at this particular case, Tom, apologized Whittemore."))
 LONG_CHARS = (1500, 3000)     # ~1.5 and ~3 min of speech: both past the memory budget and the exact-SVD limit
 GREASY = "She had your dark suit in greasy wash water all year."
+# Held-out lines for (g): labiodentals in clusters and between vowels, rounded vowels short and long.
+MOUTH_TEXTS = ("Five fine vans of very fresh fish.", "Who knew you would go home so soon?",
+               "We were away with William in Sweden.", "A few of the old boats go over to Vivian's cove.")
 
 
 def inputs():
@@ -173,6 +181,7 @@ def main(args):
     print("\nmimetic bench speech — whole command-line calls ...", flush=True)
     report["targets"].update(cli_section(report))
     report["targets"].update(alignment_section(report))
+    report["targets"].update(mouth_section(report))
     finish(report, args, t_start, lambda path: plot(path, errors))
     return 0
 
@@ -305,6 +314,67 @@ def cli_section(report):
         d = sum(int(r["fv_within_1mm"].split("/")[1]) for r in lt)
         targets[f">= 90 % of /f v/ with the lower lip within 1 mm of the upper incisors ({n}/{d})"] = n >= 0.9 * d
     return targets
+
+def mouth_section(report):
+    """(g): /f v/ and /uw ow w/ on held-out lines, baked in this process; returns its targets."""
+    import bpy
+
+    import mimetic
+    from mimetic.addon import speech
+    from mimetic.addon.muscle_fit import build_muscles
+    from mimetic.addon.scene import head_root_of, write_head
+    from mimetic.core.io.head_cache import shared_generic_head as generic_head
+    from mimetic.core.speech import tts
+
+    if not tts.available():
+        print("  (skipping (g): espeak-ng is not installed)")
+        return {}
+    print("\nmimetic bench speech — the mouth at /f v/ and /uw ow w/ ...", flush=True)
+    labio, rounded = [], []
+    mimetic.register()
+    try:
+        bpy.ops.wm.read_homefile(use_empty=True)
+        skin = head_root_of(write_head(generic_head()))
+        build_muscles(skin)
+        for text in MOUTH_TEXTS:
+            _, _, _, rep, plan = run_one(skin, lambda t=text: speech.load_input(text=t))
+            plan.source.close()
+            m = rep["mouth"]
+            for c in m.get("lower_lip_to_upper_teeth_mm", []):
+                labio.append({"input": text[:26], "phone": c["phone"], "t_s": c["t"], "teeth_mm": c["value"]})
+            for c in m.get("protrusion_mm", []):
+                rounded.append({"input": text[:26], "phone": c["phone"], "t_s": c["t"], "upper_mm": c["upper"],
+                                "lower_mm": c["lower"], "narrower_pct": c["narrower_pct"],
+                                "opening": f"{c.get('opening_width_mm', 0):.1f} x {c.get('opening_height_mm', 0):.1f}",
+                                "opening_width_mm": c.get("opening_width_mm", float("nan")),
+                                "opening_height_mm": c.get("opening_height_mm", float("nan")),
+                                "opening_mm2": c.get("opening_mm2", float("nan"))})
+    finally:
+        bpy.ops.wm.read_homefile(use_empty=True)
+        mimetic.unregister()
+    report["mouth_labiodentals"], report["mouth_rounded"] = labio, rounded
+    cols = [("input", 26, None), ("phone", 5, None), ("t_s", 6, "{:.3f}"), ("teeth_mm", 8, "{:.2f}")]
+    print("\n" + table(labio, cols, "(g) lower lip to the upper incisal edges at every /f v/ centre (mm)"))
+    cols = [("input", 26, None), ("phone", 5, None), ("t_s", 6, "{:.3f}"), ("upper_mm", 8, "{:.2f}"),
+            ("lower_mm", 8, "{:.2f}"), ("narrower_pct", 12, "{:.1f}"), ("opening", 12, None),
+            ("opening_mm2", 11, "{:.0f}")]
+    print("\n" + table(rounded, cols, "(g) at every /uw ow w/ centre: protrusion against rest, narrowing, the open "
+                                       "part in the front view (mm)"))
+    targets = {}
+    if labio:
+        n = sum(r["teeth_mm"] <= 1.0 for r in labio)
+        targets[f"held-out lines: >= 90 % of /f v/ with the lower lip within 1 mm of the upper incisors "
+                f"({n}/{len(labio)})"] = n >= 0.9 * len(labio)
+    uo = [r for r in rounded if r["phone"] in ("uw", "ow")]
+    if uo:
+        ok = [r for r in uo if r["upper_mm"] >= 3.0 and r["lower_mm"] >= 3.0 and r["narrower_pct"] >= 15.0]
+        targets[f"held-out lines: every /uw ow/ with both lips >= 3 mm forward and the mouth >= 15 % narrower "
+                f"({len(ok)}/{len(uo)})"] = len(ok) == len(uo)
+        ok = [r for r in uo if r["opening_width_mm"] <= 20.0 and r["opening_height_mm"] >= 0.3 * r["opening_width_mm"]]
+        targets[f"held-out lines: every /uw ow/ opening round from the front, <= 20 mm wide and >= 0.3 as high "
+                f"({len(ok)}/{len(uo)})"] = len(ok) == len(uo)
+    return targets
+
 
 def alignment_section(report):
     """(f): alignment error against references; returns its targets."""

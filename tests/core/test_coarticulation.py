@@ -143,9 +143,10 @@ def test_coin_is_rounded_during_its_k_and_cow_is_not():
     cow = _sequence(["sil", "k", "aw", "sil"], [0.2, 0.08, 0.2, 0.28])
     at_k = np.array([coin[1].centre])
     a, b = co.curves(coin, at_k), co.curves(cow, at_k)
+    oy = co.default_articulation().target("oy")
     for name in (PROT_U, PROT_L):
-        # Measured: 0.42 in "coin", 0.011 in "cow" (ratio ~38).
-        assert a[name][0] > 0.3
+        # Measured: 52 % of the /oy/'s protrusion target in "coin", 1.4 % in "cow" (ratio ~38).
+        assert a[name][0] > 0.375 * oy[name]
         assert a[name][0] > 10 * b[name][0]
     assert a["orbicularis_oris_upper"][0] > 0.25 and b["orbicularis_oris_upper"][0] < 0.02
 
@@ -177,12 +178,12 @@ def test_engine_params_expand_the_bilateral_muscles():
     assert muscles == {"buccinator_L": 0.4, "buccinator_R": 0.4, PROT_U: -0.5}
     assert jaw == 0.1
     from mimetic.core.anatomy.muscles import load_muscle_set
-    from mimetic.core.sim.engine import LIP_SEAL
-    # The muscles and the lip contact's seal, which the engine takes from the same dict.
-    assert co.LIP_SEAL == LIP_SEAL
-    known = set(load_muscle_set().parameter_names()) | {LIP_SEAL}
+    from mimetic.core.sim.engine import LIP_SEAL, LIP_TEETH
+    # The muscles and the contacts (the lips' seal, the lip on the teeth), which the engine takes from the same dict.
+    assert co.LIP_SEAL == LIP_SEAL and co.LIP_TEETH == LIP_TEETH
+    known = set(load_muscle_set().parameter_names()) | {LIP_SEAL, LIP_TEETH}
     full, _ = co.engine_params(co.default_articulation().target("uw"))
-    assert set(full) <= known and len(full) == 4 + 2 * 3 + 1
+    assert set(full) <= known and len(full) == 4 + 2 * 3 + 2
     with pytest.raises(MimeticError, match="unknown coarticulation parameter 'smile'"):
         co.engine_params({"smile": 1.0})
     with pytest.raises(MimeticError, match=r"'buccinator' = 1.5 is outside \[0, 1\]"):

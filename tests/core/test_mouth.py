@@ -182,6 +182,40 @@ def test_synthetic_open_area_counts_what_the_lips_leave_uncovered():
     assert frames.shape == (2,) and frames[0] == pytest.approx(400 * MM ** 2, rel=0.005)
 
 
+def test_synthetic_opening_shape_is_its_largest_open_part():
+    head, index = _synthetic_head()
+    rest = head.skin.vertices
+    # The whole 40 x 10 mm rectangle open (0.1 mm pixels: exact to a pixel or two on these grid lines).
+    area, width, height = mouth.mouth_opening(head, rest)
+    assert area == pytest.approx(400 * MM ** 2, rel=0.005)
+    assert width == pytest.approx(40 * MM, abs=0.25 * MM) and height == pytest.approx(10 * MM, abs=0.25 * MM)
+    # Close the lateral parts (|x| = 10, 15 mm: both edges onto z = 0): the middle stays open, the 10 x 10 mm square
+    # plus a triangle 5 mm wide, 10 mm high each side (wide 20 mm, high 10); the corners' ends (25 mm^2 each) are
+    # open apart from it.
+    x = rest.copy()
+    for xx in (-15, -10, 10, 15):
+        x[[index[(xx, 5)], index[(xx, -5)]], 2] = 0.0
+    area, width, height = mouth.mouth_opening(head, x)
+    assert area == pytest.approx((100 + 4 * 12.5) * MM ** 2, rel=0.01)
+    assert width == pytest.approx(20 * MM, abs=0.25 * MM) and height == pytest.approx(10 * MM, abs=0.25 * MM)
+    # Three open parts: the largest is measured. Open x = +-15 mm again: beside each corner the hole's end (the
+    # 5 x 10 mm cell from the corner column, whose edge vertices (+-20, +-5) stay) and a triangle to x = +-10 mm,
+    # 75 mm^2 each, open apart from the middle as before.
+    for xx in (-15, 15):
+        x[[index[(xx, 5)], index[(xx, -5)]], 2] = rest[[index[(xx, 5)], index[(xx, -5)]], 2]
+    assert mouth.mouth_open_area(head, x) == pytest.approx(300 * MM ** 2, rel=0.01)
+    area, width, height = mouth.mouth_opening(head, x)
+    assert area == pytest.approx(150 * MM ** 2, rel=0.01)
+    assert width == pytest.approx(20 * MM, abs=0.25 * MM) and height == pytest.approx(10 * MM, abs=0.25 * MM)
+    # All closed: nothing open.
+    x[:, 2] = np.where(np.isin(np.arange(len(x)), mouth.mouth_of(head).lower_edge), 0.0, x[:, 2])
+    x[mouth.mouth_of(head).upper_edge, 2] = 0.0
+    assert mouth.mouth_opening(head, x) == (0.0, 0.0, 0.0)
+    closed, _ = _synthetic_head(hole=False)
+    with pytest.raises(MimeticError, match="no mouth opening"):
+        mouth.mouth_opening(closed, closed.skin.vertices)
+
+
 def test_synthetic_lower_lip_to_upper_teeth_is_signed():
     head, index = _synthetic_head()
     rest = head.skin.vertices

@@ -127,7 +127,9 @@ def test_upper_lip_protrudes_more_than_the_lower_for_f():
     # At the lip midpoints (the corners are merged and share the motion).
     up = (rest.fibres["orbicularis_oris_upper"][0] - posed.fibres["orbicularis_oris_upper"][0])[3, 1]
     low = (rest.fibres["orbicularis_oris_lower"][0] - posed.fibres["orbicularis_oris_lower"][0])[3, 1]
-    assert up == pytest.approx(0.8 * 0.009, rel=0.05) and low == pytest.approx(0.2 * 0.009, rel=0.2)
+    full_u = s.by_name()["orbicularis_oris_upper"].max_protrusion
+    full_l = s.by_name()["orbicularis_oris_lower"].max_protrusion
+    assert up == pytest.approx(0.8 * full_u, rel=0.05) and low == pytest.approx(0.2 * full_l, rel=0.2)
 
 
 @pytest.mark.parametrize("text, message", [
