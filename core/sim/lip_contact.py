@@ -46,7 +46,7 @@ SNAP_FULL = 0.8
 # ROUND_FULL outward (fractions of the half width at rest): the opening of a /uw/ is ~ROUND_OPEN..ROUND_FULL of the
 # mouth's width, ~10-15 mm of ~42 (lip apertures of /u/: 10-15 mm wide, 3-6 mm high).
 ROUND_OPEN = 0.1
-ROUND_FULL = 0.45
+ROUND_FULL = 0.4
 
 
 @dataclass(frozen=True)

@@ -154,13 +154,15 @@ def test_coin_is_rounded_during_its_k_and_cow_is_not():
 def test_fast_speech_reaches_targets_less():
     # The same phones at half the durations: the consonant's (or middle vowel's) excursion from its neighbours'
     # target is smaller. A strongly dominant consonant (/m/ on the jaw, alpha 20) holds its target nearly as well
-    # (measured 0.169 -> 0.165 rad); comparable dominances lose much more (/uw/ between /iy/s: 0.85 -> 0.57).
+    # (measured 0.169 -> 0.165 rad); comparable dominances lose much more (/uh/ between /iy/s: 0.255 -> 0.172 of its
+    # 0.3; /uw/, dominant for rounding at alpha 3, 0.94 -> 0.80 of its 1.0).
     art = co.default_articulation()
     cases = ((["sil", "aa", "m", "aa", "sil"], "jaw_rotation", 0.01),
              (["sil", "aa", "k", "aa", "sil"], "jaw_rotation", 0.1),
              (["sil", "iy", "w", "iy", "sil"], PROT_U, 0.05),
              (["sil", "uw", "s", "uw", "sil"], PROT_L, 0.15),
-             (["sil", "iy", "uw", "iy", "sil"], PROT_U, 0.25))
+             (["sil", "iy", "uh", "iy", "sil"], PROT_U, 0.25),
+             (["sil", "iy", "uw", "iy", "sil"], PROT_U, 0.1))
     for names, name, loss in cases:
         vowel = art.target(names[1])[name]
         durations = np.array([0.25, 0.16, 0.09, 0.16, 0.25])
@@ -178,12 +180,13 @@ def test_engine_params_expand_the_bilateral_muscles():
     assert muscles == {"buccinator_L": 0.4, "buccinator_R": 0.4, PROT_U: -0.5}
     assert jaw == 0.1
     from mimetic.core.anatomy.muscles import load_muscle_set
-    from mimetic.core.sim.engine import LIP_SEAL, LIP_TEETH
-    # The muscles and the contacts (the lips' seal, the lip on the teeth), which the engine takes from the same dict.
-    assert co.LIP_SEAL == LIP_SEAL and co.LIP_TEETH == LIP_TEETH
-    known = set(load_muscle_set().parameter_names()) | {LIP_SEAL, LIP_TEETH}
+    from mimetic.core.sim.engine import LIP_ROUND, LIP_SEAL, LIP_TEETH
+    # The muscles and the contacts (the lips' seal and rounding, the lip on the teeth), which the engine takes from
+    # the same dict.
+    assert (co.LIP_SEAL, co.LIP_TEETH, co.LIP_ROUND) == (LIP_SEAL, LIP_TEETH, LIP_ROUND)
+    known = set(load_muscle_set().parameter_names()) | {LIP_SEAL, LIP_TEETH, LIP_ROUND}
     full, _ = co.engine_params(co.default_articulation().target("uw"))
-    assert set(full) <= known and len(full) == 4 + 2 * 3 + 2
+    assert set(full) <= known and len(full) == 4 + 2 * 3 + 3
     with pytest.raises(MimeticError, match="unknown coarticulation parameter 'smile'"):
         co.engine_params({"smile": 1.0})
     with pytest.raises(MimeticError, match=r"'buccinator' = 1.5 is outside \[0, 1\]"):
@@ -231,7 +234,7 @@ def _edit(phone, old, new):
     ("aa", "alpha = 1.0", "alpha = \"big\"", "alpha", "must be a number"),
     ("k", "theta_before = 25.0", "theta_before = -1.0", "theta_before", "must not be negative"),
     ("iy", "c = 1.0", "c = 0", "c", "must be greater than 0"),
-    ("uw", "orbicularis_oris_upper = 0.8", "orbicularis_oris_upper = 1.2", "targets.orbicularis_oris_upper",
+    ("uw", "orbicularis_oris_upper = 0.9", "orbicularis_oris_upper = 1.2", "targets.orbicularis_oris_upper",
      r"target 1.2 is outside \[0, 1\]"),
     ("uw", '"orbicularis_oris_lower.protrusion" = 1.0', '"orbicularis_oris_lower.protrusion" = -1.5',
      "targets.orbicularis_oris_lower.protrusion", r"target -1.5 is outside \[-1, 1\]"),

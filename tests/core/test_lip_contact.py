@@ -55,9 +55,9 @@ def test_rounding_strength_across_the_mouth_by_hand():
     assert np.allclose(c.lateral, np.abs(head.skin.vertices[c.nodes, 0]) / (20 * MM))
     s = c.strength(0.0, 1.0)
     by_x = dict(zip(np.round(np.abs(head.skin.vertices[c.nodes, 0]) / MM).astype(int).tolist(), s.tolist()))
-    # smoothstep((l - 0.1) / 0.35): 0 in the middle, 135/343 at 5 mm (t = 3/7), 1 from 10 mm (l = 0.5) out.
-    assert lip_contact.ROUND_OPEN == 0.1 and lip_contact.ROUND_FULL == 0.45
-    assert by_x[0] == 0.0 and by_x[5] == pytest.approx(135 / 343) and by_x[10] == by_x[15] == 1.0
+    # smoothstep((l - 0.1) / 0.3): 0 in the middle, 1/2 at 5 mm (l = 0.25, t = 1/2), 1 from 10 mm (l = 0.5) out.
+    assert lip_contact.ROUND_OPEN == 0.1 and lip_contact.ROUND_FULL == 0.4
+    assert by_x[0] == 0.0 and by_x[5] == pytest.approx(0.5) and by_x[10] == by_x[15] == 1.0
     assert np.allclose(c.strength(0.3, 1.0), np.maximum(0.3, s)) and np.allclose(c.strength(0.7), 0.7)
     assert np.allclose(c.strength(0.0, 0.5), 0.5 * s)
     # Per-node shares in the projection: only the lateral nodes close (the edges run out to (+-20, +-5) mm).
@@ -110,10 +110,11 @@ def test_a_rounded_vowel_protrudes_narrows_and_opens_round(engine, head):
     muscles, jaw = co.engine_params(co.default_articulation().target("uw"))
     assert muscles[LIP_ROUND] == 1.0
     x = engine.static_solve(muscles, jaw_rotation=jaw)
-    # Issue 14: both lips >= 3 mm forward of rest, the mouth >= 15 % narrower (measured 4.2, 4.3 mm; 18 %).
+    # Issue 14: both lips >= 3 mm forward of rest, the mouth >= 15 % narrower (measured 4.3, 3.9 mm; 20 %).
     assert mouth.lip_protrusion(m, x, rest, "upper") >= 3 * MM and mouth.lip_protrusion(m, x, rest, "lower") >= 3 * MM
     assert mouth.mouth_width(m, x) <= 0.85 * mouth.mouth_width(m, rest)
-    # From the front a round opening in the middle (measured 16 x 5.7 mm, 67 mm^2), not the slit between the corners.
+    # From the front a round opening in the middle (measured 15.4 x 6.0 mm, 67 mm^2), not the slit between the
+    # corners.
     area, width, height = mouth.mouth_opening(m, x)
     assert width <= 20 * MM and height >= 0.3 * width and area >= 30 * MM ** 2
     muscles[LIP_ROUND] = 0.0
