@@ -1,6 +1,7 @@
 """Live Preview in Blender (paper §5.3): the simulation thread S (core.realtime.worker) fills the key-frame ring
 (core.realtime.ring); the main thread R — a window-manager timer in the UI, a plain loop headless — samples the
-interpolator (core.realtime.interpolation) at display rate and applies the frame to the skin and the jaw.
+interpolator (core.realtime.interpolation) at display rate and applies the frame to the skin and the jaw (and, for a
+line, the tongue's shapes at the frame's simulated time: addon.tongue.PreviewTongue).
 
 Everything lives in plain classes (PreviewSession, Applier) that the modal operator's `modal()` and the headless
 `execute` path both call, so that tests drive them without an event loop. A session always ends by joining S and
@@ -35,28 +36,19 @@ class Applier:
         from ..core.speech.performance import head_pivot
         from .cage import PreviewWriters
         from .scene import head_objects
+        from .shown_positions import ShownPositions
 
         self.skin = skin
         self.mesh = skin.data
         n = len(self.mesh.vertices)
         self.rest = np.ascontiguousarray(rest, np.float32).reshape(n, 3)
         self.buffer = np.empty((n, 3), np.float32)
-        key = self.mesh.shape_keys
-        self.key_block = key.reference_key if key is not None else None
-        self.saved = np.empty(3 * n, np.float32)
-        if self.key_block is not None:
-            self.key_block.points.foreach_get("co", self.saved)
-            self.muted = [(kb.name, kb.mute) for kb in key.key_blocks if kb != self.key_block]
-            for kb in key.key_blocks:
-                if kb != self.key_block:
-                    kb.mute = True
-        else:
-            self.mesh.attributes["position"].data.foreach_get("vector", self.saved)
-            self.muted = []
+        self.shown = ShownPositions(self.mesh)
         # Render meshes bound to the skin (addon.cage) follow it: written here, a large one deformed on a thread
         # of its own (numpy only) so that the main thread only copies it into Blender.
         self.render = PreviewWriters(skin, threaded=render_threads)
-        # The last frames' jaw rotations: the jaw is shown with the frame the threaded render meshes show.
+        # The last frames' (jaw rotation, simulated time): the jaw and the tongue are shown with the frame the threaded
+        # render meshes show.
         self.recent = collections.deque(maxlen=8)
         self.jaw = head_objects(skin).get("MANDIBLE")
         self.saved_jaw = (tuple(self.jaw.rotation_euler), tuple(self.jaw.location), self.jaw.rotation_mode) \
@@ -73,6 +65,8 @@ class Applier:
         # The lids' aperture (1 - the blink) lights the eyes (addon.eyes); touched only once a blink happens.
         self.saved_aperture = float(skin.mimetic.eyes.aperture)
         self.blink = 0.0
+        # A line's tongue (addon.tongue.PreviewTongue), set by the session; None: the tongue only rides on the jaw.
+        self.tongue = None
 
     def follow(self, rig):
         """Turn the eyes toward rig's target on every frame (and the lids with them when rig has eyelids); the
@@ -110,18 +104,16 @@ class Applier:
         if float(params[5]) != self.blink:
             self.blink = float(params[5])
             self.skin.mimetic.eyes.aperture = 1.0 - self.blink
-        flat = self.buffer.ravel()
-        if self.key_block is not None:
-            self.key_block.points.foreach_set("co", flat)
-        else:
-            self.mesh.attributes["position"].data.foreach_set("vector", flat)
-        self.mesh.update()
-        self.recent.append(float(params[0]))
+        self.shown.write(self.buffer.ravel())
+        self.recent.append((float(params[0]), float(params[6])))
         behind = self.render.write(self.buffer)
-        # The teeth move with the lips: the jaw takes the frame the dense mesh shows (a frame late on its thread).
-        jaw = self.recent[-1 - min(behind, len(self.recent) - 1)] if behind else params[0]
+        # The teeth move with the lips: the jaw (and the tongue) take the frame the dense mesh shows (a frame late on
+        # its thread).
+        jaw, t_sim = self.recent[-1 - min(behind, len(self.recent) - 1)] if behind else self.recent[-1]
         if self.jaw is not None:
-            self.jaw.rotation_euler[0] = float(jaw)
+            self.jaw.rotation_euler[0] = jaw
+        if self.tongue is not None:
+            self.tongue.apply(t_sim)
 
     def _head(self, rotation):
         from mathutils import Euler, Matrix, Vector
@@ -131,17 +123,10 @@ class Applier:
         self.skin.matrix_basis = self.saved_skin[3] @ Matrix.Translation(p) @ R @ Matrix.Translation(-p)
 
     def restore(self):
-        if self.key_block is not None:
-            self.key_block.points.foreach_set("co", self.saved)
-            key = self.mesh.shape_keys
-            for name, mute in self.muted:
-                kb = key.key_blocks.get(name)
-                if kb is not None:
-                    kb.mute = mute
-        else:
-            self.mesh.attributes["position"].data.foreach_set("vector", self.saved)
-        self.mesh.update()
+        self.shown.restore()
         self.render.restore()
+        if self.tongue is not None:
+            self.tongue.restore()
         if self.jaw is not None:
             rot, loc, mode = self.saved_jaw
             self.jaw.rotation_mode = mode
@@ -207,6 +192,12 @@ class PreviewSession:
                                        eyelids=eyelids if (blink or source == "line") else None, slow_s=slow_s)
         self.interpolator = Interpolator(self.ring)
         self.applier = Applier(skin, rest, head, render_threads)
+        # The tongue's shapes along a line (kinematic: set from the curves, nothing simulated); why not, if not.
+        self.tongue_note = None
+        if source == "line":
+            from .tongue import preview_tongue
+
+            self.applier.tongue, self.tongue_note = preview_tongue(skin, head, curves)
         if target is not None:
             self.applier.follow(GazeRig(skin, eyelids=eyelids if follow else None))
         self.displayed = 0

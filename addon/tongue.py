@@ -5,6 +5,9 @@ child of the mandible, so the keyed shape rides on the jaw's keyed rotation.
 The keys are named like the skin's (addon.speech: a temporary prefix while written, the final one once the bake is in
 place) and listed in the bake record under "tongue_keys", so removing or re-baking replaces exactly them. A head
 without a tongue, or whose tongue mesh no longer matches the head data, gets no tongue keys (a warning says why).
+
+The Live Preview of a line shapes the tongue as well (PreviewTongue): its shape is kinematic (no simulation), so the
+main thread sets it from the line's curves at the simulated time of the frame the skin shows.
 """
 
 import numpy as np
@@ -108,3 +111,54 @@ def rename_keys(tongue, record, src, dst, renamed):
         kb.name = dst + name[len(src):]
         out.append(kb.name)
     return out
+
+
+class PreviewTongue:
+    """The tongue during a line's Live Preview (addon.live): positions rest + Σ_k value_k(t) · displacement_k written
+    onto the tongue object for the simulated time t of the frame on display, the curves (core.speech.performance.
+    SpeechCurves) linearly interpolated. The tongue's shown positions are saved and put back by restore()
+    (addon.shown_positions: an earlier bake's keys are muted meanwhile). Build it with preview_tongue()."""
+
+    def __init__(self, tongue, fields, curves):
+        from ..core.anatomy.tongue_shapes import PARAMETERS
+        from .shown_positions import ShownPositions
+
+        self.tongue = tongue
+        self.shown = ShownPositions(tongue.data)
+        n = len(tongue.data.vertices)
+        self.rest = self.shown.saved.reshape(n, 3).copy()
+        self.names = [k for k in PARAMETERS if k in curves.values]
+        self.fields = np.stack([fields[k] for k in self.names]).astype(np.float32)        # (p, n, 3)
+        self.times = np.asarray(curves.times, np.float64)
+        self.values = np.stack([np.asarray(curves.values[k], np.float64) for k in self.names])  # (p, frames)
+        self.buffer = np.empty((n, 3), np.float32)
+
+    def at(self, t):
+        """(p,) the tongue parameters at simulated time t (s), in the order of self.names."""
+        return np.array([np.interp(float(t), self.times, v) for v in self.values])
+
+    def apply(self, t):
+        w = self.at(t).astype(np.float32)
+        np.einsum("p,pnd->nd", w, self.fields, out=self.buffer)
+        self.buffer += self.rest
+        self.shown.write(self.buffer.ravel())
+
+    def restore(self):
+        self.shown.restore()
+
+
+def preview_tongue(skin, head, curves):
+    """A PreviewTongue for the head of `skin` along `curves`, or (None, why) when there is nothing to shape: no
+    tongue object, no tongue curves, or a tongue mesh that no longer matches the head data."""
+    from ..core.anatomy.tongue_shapes import PARAMETERS
+    from .scene import head_objects
+
+    tongue = head_objects(skin).get("TONGUE")
+    if tongue is None:
+        return None, "the head has no tongue object"
+    if not any(np.any(np.asarray(curves.values.get(k, 0.0)) != 0) for k in PARAMETERS):
+        return None, "the line does not move the tongue"
+    fields = local_displacements(head, len(tongue.data.vertices))
+    if isinstance(fields, str):
+        return None, fields
+    return PreviewTongue(tongue, fields, curves), None

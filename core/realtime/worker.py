@@ -30,7 +30,9 @@ if TYPE_CHECKING:
     from .ring import KeyFrameRing
 
 # Component parameters of a key frame, in this order (the ring's params vector).
-COMPONENTS = ("jaw_rotation", "jaw_translation", "head_x", "head_y", "head_z", "blink")
+# The key frames' parameters beside the skin: t_sim is the frame's simulated time (s), so that what is shown without
+# simulation (the tongue's shapes along a line's curves, addon.live) is taken at the very time the skin shows.
+COMPONENTS = ("jaw_rotation", "jaw_translation", "head_x", "head_y", "head_z", "blink", "t_sim")
 
 
 class Inputs(Protocol):
@@ -134,7 +136,8 @@ class SimulationWorker:
         """Ask S to end, wake it wherever it waits, and join it. Returns True when the thread has ended."""
         self._stop.set()
         self.ring.close()
-        self._thread.join(timeout)
+        if self._thread.ident is not None:          # a worker never started has nothing to join
+            self._thread.join(timeout)
         return not self._thread.is_alive()
 
     @property
@@ -176,7 +179,7 @@ class SimulationWorker:
                 if j is None:                      # the ring was closed: the preview is ending
                     break
                 ring.displacements[j][:] = x - self.rest
-                ring.params[j][:] = (jaw, slide, head[0], head[1], head[2], blink)
+                ring.params[j][:] = (jaw, slide, head[0], head[1], head[2], blink, t_sim)
                 ring.times[j] = self.t_start + t_sim
                 ring.end_write(j)
                 k += 1
@@ -215,6 +218,6 @@ def direct_run(engine: "Engine", inputs: Inputs, n_keyframes: int, dt: float = 1
         if eyelids is not None and blink > 0:
             x = eyelids.displace(x, blink, blink)
         out[k] = x
-        comps[k] = (jaw, slide, head[0], head[1], head[2], blink)
+        comps[k] = (jaw, slide, head[0], head[1], head[2], blink, t_sim)
         t_sim += float(steps(k)) if steps is not None else dt
     return out, comps

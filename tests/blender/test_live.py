@@ -74,6 +74,61 @@ def test_stopping_restores_the_skin_the_jaw_and_muted_keys_bit_for_bit(skin):
     assert not session.worker.alive
 
 
+def test_a_line_shapes_the_tongue_at_the_shown_frame_and_restores_it(skin):
+    """The tongue follows a line's tongue curves at the simulated time of the frame on display (t_sim, which S
+    stamps on every key frame: k steps of the key-frame time), its tip rising to the ridge at /t/; an earlier bake's
+    tongue keys are muted meanwhile; on stop the tongue is back bit for bit."""
+    from mimetic.addon import pose
+    from mimetic.addon.tongue import local_displacements
+    from mimetic.core.anatomy.tongue_shapes import PARAMETERS
+    from mimetic.core.realtime.worker import COMPONENTS, CurveInputs, direct_run
+    from mimetic.core.sim.engine import Engine
+
+    tongue = head_objects(skin)["TONGUE"]
+    tongue.shape_key_add(name="Basis", from_mix=False)
+    old = tongue.shape_key_add(name="Old bake", from_mix=False)
+    old.value = 1.0
+    n = len(tongue.data.vertices)
+    ref = np.empty(3 * n, np.float32)
+    tongue.data.shape_keys.reference_key.points.foreach_get("co", ref)
+    curves = line("sil t aa t aa sil", 0.15)
+    _, drive, _, head = pose.engine_for(skin)
+    fields = local_displacements(head, n)
+    session = live.PreviewSession(skin, source="line", ring_size=8, curves=curves).start()
+    assert session.applier.tongue is not None and session.tongue_note is None
+    shown, peaks = [], []
+    try:
+        while not session.played_out() and len(shown) < 400:
+            if session.tick().started:
+                t_sim = float(session.interpolator.params[COMPONENTS.index("t_sim")])
+                x = np.empty_like(ref)
+                tongue.data.shape_keys.reference_key.points.foreach_get("co", x)
+                want = ref.reshape(n, 3) + sum(np.interp(t_sim, curves.times, curves.values[k]) * fields[k]
+                                               for k in PARAMETERS)
+                shown.append(np.abs(x.reshape(n, 3) - want).max())
+                peaks.append(np.linalg.norm(x.reshape(n, 3) - ref.reshape(n, 3), axis=1).max())
+            time.sleep(1 / 60)
+        assert tongue.data.shape_keys.key_blocks["Old bake"].mute
+    finally:
+        session.stop()
+    assert len(shown) > 20 and max(shown) < 1e-6                 # float32 positions
+    assert max(peaks) > 5e-3                                     # the tip rose (16 mm below the ridge at rest)
+    after = np.empty_like(ref)
+    tongue.data.shape_keys.reference_key.points.foreach_get("co", after)
+    assert np.array_equal(after, ref) and not tongue.data.shape_keys.key_blocks["Old bake"].mute
+    # S stamps each key frame with its simulated time: k key-frame steps.
+    _, comps = direct_run(Engine(head, drive), CurveInputs(curves), 5, dt=live.KEYFRAME_S)
+    assert np.allclose(comps[:, COMPONENTS.index("t_sim")], np.arange(5) * live.KEYFRAME_S)
+
+
+def test_sliders_leave_the_tongue_alone(skin):
+    session = live.PreviewSession(skin, source="sliders", ring_size=8)
+    try:
+        assert session.applier.tongue is None
+    finally:
+        session.stop()
+
+
 def test_the_sliders_reach_the_running_simulation(skin):
     session = live.PreviewSession(skin, source="sliders", ring_size=16).start()
     try:
