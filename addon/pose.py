@@ -18,6 +18,7 @@ import time
 import numpy as np
 
 from ..core.errors import MimeticError
+from ..core.sim.engine import CONTACT_KEYS
 from . import cage
 from .names import REST_ATTRIBUTE
 from .scene import head_objects, read_head, rest_skin_positions
@@ -29,12 +30,16 @@ CACHE_HEADS = 2    # engines kept (each holds its skin network and factorisation
 
 # --- the pose properties ------------------------------------------------------------------------------------------
 
+# The engine's contacts (core.sim.engine.CONTACT_KEYS), posed like muscles: each a property of the head of that name.
+CONTACTS = CONTACT_KEYS
+
+
 def pose_of(skin):
-    """(muscle parameters {name: value} without the zeros, jaw rotation (radians), jaw translation (metres)) as the
-    head's properties hold them."""
+    """(muscle parameters {name: value} without the zeros — the contacts of CONTACTS among them —, jaw rotation
+    (radians), jaw translation (metres)) as the head's properties hold them."""
     from .muscles import muscle_objects
 
-    params = {}
+    params = {k: float(getattr(skin.mimetic, k)) for k in CONTACTS if getattr(skin.mimetic, k) != 0.0}
     for obj in muscle_objects(skin):
         pg = obj.mimetic.muscle
         if pg.contraction != 0.0:
@@ -46,12 +51,15 @@ def pose_of(skin):
 
 def set_pose(skin, params=None, jaw_rotation=0.0, jaw_translation=0.0):
     """Set the head's pose properties (every muscle not in params to zero) without posing. params: parameter name ->
-    value ('<muscle>' contraction, '<sphincter>.protrusion'). Raises MimeticError for an unknown name."""
+    value ('<muscle>' contraction, '<sphincter>.protrusion', a contact of CONTACTS). Raises MimeticError for an
+    unknown name."""
     from .muscles import muscle_objects
 
     params = dict(params or {})
     with batch():
-        known = set()
+        known = set(CONTACTS)
+        for k in CONTACTS:
+            setattr(skin.mimetic, k, params.get(k, 0.0))
         for obj in muscle_objects(skin):
             pg = obj.mimetic.muscle
             known.add(pg.name)

@@ -265,6 +265,16 @@ class MIMETIC_PG_object(bpy.types.PropertyGroup):
                                                                        "positive", default=0.0,
                                    min=JAW_TRANSLATION_RANGE[0], max=JAW_TRANSLATION_RANGE[1], subtype='DISTANCE',
                                    unit='LENGTH', precision=4, update=updates.pose_changed)
+    # The engine's contacts (core.sim.engine CONTACT_KEYS), posed like the muscles.
+    lip_seal: FloatProperty(name="Lip Seal", description="Pose: the lips pressed together (the engine's lip contact, "
+                                                          "as at /p b m/)", default=0.0, min=0.0, max=1.0,
+                            subtype='FACTOR', update=updates.pose_changed)
+    lip_round: FloatProperty(name="Lip Rounding", description="Pose: the lips' sides pressed together, the middle "
+                                                               "left open (a round mouth, as at /uw/)",
+                             default=0.0, min=0.0, max=1.0, subtype='FACTOR', update=updates.pose_changed)
+    lip_teeth: FloatProperty(name="Lip on Teeth", description="Pose: the lower lip's edge on the upper incisors' "
+                                                               "edges (as at /f v/)", default=0.0, min=0.0, max=1.0,
+                             subtype='FACTOR', update=updates.pose_changed)
     auto_pose: BoolProperty(name="Auto Pose", default=True,
                             description="Pose the head as soon as a contraction, protrusion or the jaw changes (off: "
                                         "use the Pose button)")

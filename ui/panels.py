@@ -93,6 +93,11 @@ class MIMETIC_PT_muscles(_HeadPanel, bpy.types.Panel):
         col.prop(p, "jaw_rotation", text="Opening", slider=True)
         col.prop(p, "jaw_translation", text="Forward", slider=True)
         col = layout.column(align=True)
+        col.label(text="Lips")
+        col.prop(p, "lip_seal", text="Seal", slider=True)
+        col.prop(p, "lip_round", text="Rounding", slider=True)
+        col.prop(p, "lip_teeth", text="On Teeth", slider=True)
+        col = layout.column(align=True)
         col.label(text="Contraction")
         for obj in muscles:
             col.prop(obj.mimetic.muscle, "contraction", text=_label(obj.mimetic.muscle.name), slider=True)

@@ -156,7 +156,8 @@ def _describe(e):
         seen.add(base)
         short = base.replace("orbicularis_oris_", "oo_").replace("zygomaticus_major", "zyg").replace(
             "levator_labii_superioris", "lls").replace("depressor_labii_inferioris", "dli").replace(
-            "buccinator", "bucc").replace(".protrusion", " prot")
+            "buccinator", "bucc").replace(".protrusion", " prot").replace("lip_round", "round").replace(
+            "lip_teeth", "lip on teeth").replace("lip_seal", "seal")
         parts.append(f"{short} {v:g}")
     if e.jaw_rotation:
         parts.append(f"jaw {math.degrees(e.jaw_rotation):.0f} deg")

@@ -347,9 +347,10 @@ def parse_settings(values):
 def check_settings(settings, parameter_names):
     """Split settings into (muscle parameters, jaw radians, jaw translation metres) after checking every name is known
     and every value in its range; raises UsageError naming the name (and the known ones) or the range."""
+    from ...core.sim.engine import CONTACT_KEYS as CONTACTS
     from ..properties import JAW_ROTATION_RANGE, JAW_TRANSLATION_RANGE
 
-    known = list(parameter_names) + list(JAW_NAMES)
+    known = list(parameter_names) + list(CONTACTS) + list(JAW_NAMES)
     for name in settings:
         if name not in known:
             raise UsageError(f"unknown pose parameter '{name}' (known: {', '.join(known)})")
@@ -365,6 +366,10 @@ def check_settings(settings, parameter_names):
             if not lo <= v <= hi:
                 raise UsageError(f"--set jaw_translation={v:g}: out of range; the jaw slides {lo:g} to {hi:g} mm "
                                  f"(forward positive)")
+        elif name in CONTACTS:
+            if not 0.0 <= v <= 1.0:
+                raise UsageError(f"--set {name}={v:g}: out of range; a lip contact is 0 (off) to 1")
+            muscles[name] = v
         elif name.endswith(".protrusion"):
             if not -1.0 <= v <= 1.0:
                 raise UsageError(f"--set {name}={v:g}: out of range; a protrusion is -1 (tucked in) to 1")

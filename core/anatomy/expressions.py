@@ -2,8 +2,9 @@
 paper's "target" of each muscle for a phoneme, §5.2), for the demo's pose sheet and as starting targets for speech.
 
 Parameter names are those of the default muscle set (core/data/muscles.toml, MuscleSet.parameter_names): '<muscle>'
-is a contraction in [0, 1], '<sphincter>.protrusion' in [-1, 1] (negative tucks the lip in). Jaw rotation is radians
-of opening about the TMJ axis, translation metres forward.
+is a contraction in [0, 1], '<sphincter>.protrusion' in [-1, 1] (negative tucks the lip in); the engine's lip contacts
+(core.sim.engine.CONTACT_KEYS: lip_seal, lip_round, lip_teeth) in [0, 1] go with them. Jaw rotation is radians of
+opening about the TMJ axis, translation metres forward.
 """
 
 import math
@@ -36,16 +37,19 @@ EXPRESSIONS = (
     # lower lip rises to the upper teeth (contraction draws it in toward the axis).
     # (Protrusions are shares of the sphincters' max_protrusion, 18 mm since issue 14; these were 0.85 and 0.1 of 9.)
     Expression("f", "/f/", {"orbicularis_oris_upper.protrusion": 0.425, "orbicularis_oris_lower.protrusion": 0.05,
+                            "lip_teeth": 1.0,
                             "orbicularis_oris_lower": 0.35, **_both("levator_labii_superioris", 0.3)},
                jaw_rotation=math.radians(4.0),
-               note="upper lip protruded much more than the lower (paper §5.1), lower lip drawn up, slight jaw"),
+               note="upper lip protruded much more than the lower (paper §5.1), lower lip drawn up onto the upper "
+                    "incisors, slight jaw"),
     Expression("i", "/i/", {**_both("buccinator", 0.8), **_both("zygomaticus_major", 0.45)},
                jaw_rotation=math.radians(5.0),
                note="lips spread: buccinators and zygomatici, slight jaw"),
     Expression("u", "/u/", {"orbicularis_oris_upper": 0.8, "orbicularis_oris_lower": 0.8,
-                            "orbicularis_oris_upper.protrusion": 0.9, "orbicularis_oris_lower.protrusion": 0.9},
+                            "orbicularis_oris_upper.protrusion": 0.9, "orbicularis_oris_lower.protrusion": 0.9,
+                            "lip_round": 1.0},
                jaw_rotation=math.radians(4.0),
-               note="lips rounded (both orbicularis contracted) and protruded"),
+               note="lips rounded (both orbicularis contracted, the sides pressed together) and protruded"),
     Expression("jaw_open", "jaw open", {**_both("depressor_labii_inferioris", 0.3)},
                jaw_rotation=math.radians(20.0),
                note="jaw opened 20 degrees, the lower lip drawn down a little"),

@@ -323,6 +323,34 @@ def test_jaw_slider_opens_the_jaw_and_carries_teeth_and_tongue(skin):
     assert tuple(jaw.location) == (0.0, 0.0, 0.0)
 
 
+def test_the_lip_sliders_pose_the_contacts_and_reset_clears_them(skin):
+    """The contacts are posed like muscles: the /u/ muscles alone leave a wide slit (the mouth's largest open part
+    in the front view, core.speech.mouth), with Rounding on a round opening in the middle; On Teeth puts the lower
+    lip on the incisal edges; Reset Pose sets them back to zero with the rest."""
+    from mimetic.core.anatomy.expressions import by_name
+    from mimetic.core.speech import mouth
+
+    head = read_head(skin)
+    u = {k: v for k, v in by_name()["u"].muscles.items() if k != "lip_round"}
+    skin.mimetic.auto_pose = False
+    pose.set_pose(skin, u, by_name()["u"].jaw_rotation)
+    pose.apply_pose(skin)
+    _, slit, _ = mouth.mouth_opening(head, positions(skin).reshape(-1, 3).astype(np.float64))
+    assert pose.pose_of(skin)[0] == pytest.approx(u)                # float32 properties
+    skin.mimetic.lip_round = 1.0
+    assert pose.pose_of(skin)[0] == pytest.approx({**u, "lip_round": 1.0})
+    pose.apply_pose(skin)
+    _, rounded, height = mouth.mouth_opening(head, positions(skin).reshape(-1, 3).astype(np.float64))
+    assert slit > 35e-3 and rounded < 20e-3 and height > 0.3 * rounded
+    pose.set_pose(skin, {"lip_teeth": 1.0})
+    assert skin.mimetic.lip_teeth == 1.0 and skin.mimetic.lip_round == 0.0
+    pose.apply_pose(skin)
+    assert mouth.lower_lip_to_upper_teeth(head, positions(skin).reshape(-1, 3).astype(np.float64)) < 1e-3
+    activate(skin)
+    assert bpy.ops.mimetic.reset_pose() == {'FINISHED'}
+    assert (skin.mimetic.lip_seal, skin.mimetic.lip_round, skin.mimetic.lip_teeth) == (0.0, 0.0, 0.0)
+
+
 def test_pose_button_with_auto_pose_off(skin):
     skin.mimetic.auto_pose = False
     obj = muscle(skin, "orbicularis_oris_upper")
@@ -381,7 +409,8 @@ def test_muscles_panel_has_a_slider_per_parameter(skin):
     protrusions = {c[2] for c in props if c[1] == "protrusion"}
     assert contractions == {m.name for m in load_muscle_set().muscles}
     assert protrusions == {"orbicularis_oris_upper", "orbicularis_oris_lower"}
-    assert {"jaw_rotation", "jaw_translation", "auto_pose"} <= {c[1] for c in props}
+    assert {"jaw_rotation", "jaw_translation", "auto_pose", "lip_seal", "lip_round", "lip_teeth"} <= {
+        c[1] for c in props}
     assert {("operator", "mimetic.pose_head"), ("operator", "mimetic.reset_pose")} <= set(calls.calls)
 
     editor = Layout()

@@ -93,6 +93,7 @@ def test_unknown_name_is_a_usage_error_naming_it_and_the_known_ones(tmp_path):
 
 @pytest.mark.parametrize("setting, words", [("buccinator_L=1.5", "contraction is 0 (relaxed) to 1"),
                                             ("orbicularis_oris_lower.protrusion=-2", "protrusion is -1"),
+                                            ("lip_round=1.5", "a lip contact is 0 (off) to 1"),
                                             ("jaw=80", "the jaw opens"), ("jaw_translation=25", "the jaw slides"),
                                             ("jaw=wide", "must be a number"), ("jaw", "NAME=VALUE")])
 def test_bad_values_are_usage_errors(tmp_path, setting, words):
