@@ -157,7 +157,7 @@ def _describe(e):
         short = base.replace("orbicularis_oris_", "oo_").replace("zygomaticus_major", "zyg").replace(
             "levator_labii_superioris", "lls").replace("depressor_labii_inferioris", "dli").replace(
             "buccinator", "bucc").replace(".protrusion", " prot").replace("lip_round", "round").replace(
-            "lip_teeth", "lip on teeth").replace("lip_seal", "seal")
+            "lip_teeth", "on teeth").replace("lip_seal", "seal")
         parts.append(f"{short} {v:g}")
     if e.jaw_rotation:
         parts.append(f"jaw {math.degrees(e.jaw_rotation):.0f} deg")
