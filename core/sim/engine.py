@@ -68,6 +68,10 @@ LIP_TEETH = "lip_teeth"
 # The muscles-dict key of the lips' rounding (the lip contact's lateral parts only, module docstring).
 LIP_ROUND = "lip_round"
 CONTACT_KEYS = (LIP_SEAL, LIP_TEETH, LIP_ROUND)
+# A contact below this is off: coarticulated curves are weighted means of exponentials, never exactly 0, and a
+# contact at 0.005 pulls with 1 N/m (lip_contact.STIFFNESS · 0.005), 1 % of one muscle spring, while costing its
+# full work every frame (the lip–teeth targets are a closest-point query).
+CONTACT_FLOOR = 0.005
 # Rounds of the static solve in which the lip contact's midpoints are found again (each a Newton solve).
 STATIC_SEAL_ROUNDS = 4
 # A node counts as back at rest (and may be frozen) within these.
@@ -876,7 +880,8 @@ def _interpolate(vertices, tri, vertex_values, points):
 
 
 def _contact_of(muscles, key):
-    """A contact's value in a muscles dict (a key of CONTACT_KEYS, default 0), checked: a number in [0, 1]."""
+    """A contact's value in a muscles dict (a key of CONTACT_KEYS, default 0), checked: a number in [0, 1]; below
+    CONTACT_FLOOR it is 0 (off)."""
     value = muscles.get(key, 0.0)
     try:
         out = float(value)
@@ -884,7 +889,7 @@ def _contact_of(muscles, key):
         raise MimeticError(f"engine: '{key}' must be a number in [0, 1], got {value!r}") from None
     if not (math.isfinite(out) and -1e-9 <= out <= 1.0 + 1e-9):
         raise MimeticError(f"engine: '{key}' must be in [0, 1], got {out:g}")
-    return min(max(out, 0.0), 1.0)
+    return min(out, 1.0) if out >= CONTACT_FLOOR else 0.0
 
 
 def _nonzero(value):

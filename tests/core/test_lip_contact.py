@@ -205,6 +205,19 @@ def test_every_integrator_makes_the_contact_without_fallback(head, drive, net, i
     assert reached(head, phone, e.positions)
 
 
+def test_a_contact_below_the_floor_is_off(engine):
+    """Coarticulated curves never reach exactly 0: a contact under CONTACT_FLOOR costs nothing and changes nothing."""
+    from mimetic.core.sim.engine import CONTACT_FLOOR
+
+    muscles, jaw = bilabial(seal=0.0)
+    off = engine.static_solve(muscles, jaw_rotation=jaw)
+    for key in (LIP_SEAL, LIP_ROUND, LIP_TEETH):
+        faint = engine.static_solve({**muscles, key: 0.9 * CONTACT_FLOOR}, jaw_rotation=jaw)
+        assert np.array_equal(faint, off)
+        on = engine.static_solve({**muscles, key: 2 * CONTACT_FLOOR}, jaw_rotation=jaw)
+        assert np.abs(on - off).max() > 1e-9
+
+
 def test_a_bad_seal_or_rounding_is_refused(engine):
     for key in (LIP_SEAL, LIP_ROUND):
         for bad in (1.5, -0.2, float("nan"), "tight"):
