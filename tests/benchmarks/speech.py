@@ -227,7 +227,19 @@ def mouth_figures(rep):
     lt = [c["value"] for c in mouth.get("lower_lip_to_upper_teeth_mm", [])]
     if lt:
         out["fv_within_1mm"] = f"{sum(v <= 1.0 for v in lt)}/{len(lt)}"
+    uo = [c for c in mouth.get("protrusion_mm", []) if c["phone"] in ("uw", "ow")]
+    if uo:
+        out["uw_ow_rounded"] = f"{sum(rounded(c) for c in uo)}/{len(uo)}"
     return out
+
+
+def rounded(c):
+    """Whether a /uw ow/ centre of the report's protrusion_mm meets issue 14's rounding: both lips >= 3 mm forward,
+    the mouth >= 15 % narrower, and (with a mouth opening) a round opening: <= 20 mm wide, >= 0.3 as high."""
+    ok = c["upper"] >= 3.0 and c["lower"] >= 3.0 and c["narrower_pct"] >= 15.0
+    if "opening_width_mm" in c:
+        ok = ok and c["opening_width_mm"] <= 20.0 and c["opening_height_mm"] >= 0.3 * c["opening_width_mm"]
+    return ok
 
 
 def cli_lines():
@@ -286,7 +298,7 @@ def cli_section(report):
     cols = [("input", 26, None), ("audio_s", 7, "{:.2f}"), ("cli_wall_s", 10, "{:.2f}"), ("head_s", 6, "{:.2f}"),
             ("simulate_s", 10, "{:.2f}"), ("x_real_time", 11, "{:.2f}"), ("peak_mb", 7, "{:.0f}"),
             ("contact_worst_mm", 16, "{:.2f}"), ("open_worst_mm2", 14, "{:.2f}"), ("fv_within_1mm", 13, None),
-            ("protrusion_median_mm", 20, "{:.2f}")]
+            ("protrusion_median_mm", 20, "{:.2f}"), ("uw_ow_rounded", 13, None)]
     print("\n" + table(rows, cols, f"(d) the whole bake-speech call (median of {CLI_REPEATS}), and the mouth"))
     cols = [("chars", 6, "{:d}"), ("audio_s", 8, "{:.1f}"), ("frames", 7, "{:d}"), ("cli_wall_s", 10, "{:.1f}"),
             ("s_per_audio_s", 13, "{:.3f}"), ("simulate_s", 10, "{:.1f}"), ("svd_s", 7, "{:.1f}"), ("svd", 10, None),
@@ -313,6 +325,12 @@ def cli_section(report):
         n = sum(int(r["fv_within_1mm"].split("/")[0]) for r in lt)
         d = sum(int(r["fv_within_1mm"].split("/")[1]) for r in lt)
         targets[f">= 90 % of /f v/ with the lower lip within 1 mm of the upper incisors ({n}/{d})"] = n >= 0.9 * d
+    ro = [r for r in rows if "uw_ow_rounded" in r]
+    if ro:
+        n = sum(int(r["uw_ow_rounded"].split("/")[0]) for r in ro)
+        d = sum(int(r["uw_ow_rounded"].split("/")[1]) for r in ro)
+        targets[f"from the command line, every /uw ow/ rounded: both lips >= 3 mm forward, >= 15 % narrower, a "
+                f"round opening ({n}/{d})"] = n == d
     return targets
 
 def mouth_section(report):
@@ -330,7 +348,7 @@ def mouth_section(report):
         print("  (skipping (g): espeak-ng is not installed)")
         return {}
     print("\nmimetic bench speech — the mouth at /f v/ and /uw ow w/ ...", flush=True)
-    labio, rounded = [], []
+    labio, rows_round = [], []
     mimetic.register()
     try:
         bpy.ops.wm.read_homefile(use_empty=True)
@@ -343,7 +361,7 @@ def mouth_section(report):
             for c in m.get("lower_lip_to_upper_teeth_mm", []):
                 labio.append({"input": text[:26], "phone": c["phone"], "t_s": c["t"], "teeth_mm": c["value"]})
             for c in m.get("protrusion_mm", []):
-                rounded.append({"input": text[:26], "phone": c["phone"], "t_s": c["t"], "upper_mm": c["upper"],
+                rows_round.append({"input": text[:26], "phone": c["phone"], "t_s": c["t"], "upper_mm": c["upper"],
                                 "lower_mm": c["lower"], "narrower_pct": c["narrower_pct"],
                                 "opening": f"{c.get('opening_width_mm', 0):.1f} x {c.get('opening_height_mm', 0):.1f}",
                                 "opening_width_mm": c.get("opening_width_mm", float("nan")),
@@ -352,20 +370,20 @@ def mouth_section(report):
     finally:
         bpy.ops.wm.read_homefile(use_empty=True)
         mimetic.unregister()
-    report["mouth_labiodentals"], report["mouth_rounded"] = labio, rounded
+    report["mouth_labiodentals"], report["mouth_rounded"] = labio, rows_round
     cols = [("input", 26, None), ("phone", 5, None), ("t_s", 6, "{:.3f}"), ("teeth_mm", 8, "{:.2f}")]
     print("\n" + table(labio, cols, "(g) lower lip to the upper incisal edges at every /f v/ centre (mm)"))
     cols = [("input", 26, None), ("phone", 5, None), ("t_s", 6, "{:.3f}"), ("upper_mm", 8, "{:.2f}"),
             ("lower_mm", 8, "{:.2f}"), ("narrower_pct", 12, "{:.1f}"), ("opening", 12, None),
             ("opening_mm2", 11, "{:.0f}")]
-    print("\n" + table(rounded, cols, "(g) at every /uw ow w/ centre: protrusion against rest, narrowing, the open "
+    print("\n" + table(rows_round, cols, "(g) at every /uw ow w/ centre: protrusion against rest, narrowing, the open "
                                        "part in the front view (mm)"))
     targets = {}
     if labio:
         n = sum(r["teeth_mm"] <= 1.0 for r in labio)
         targets[f"held-out lines: >= 90 % of /f v/ with the lower lip within 1 mm of the upper incisors "
                 f"({n}/{len(labio)})"] = n >= 0.9 * len(labio)
-    uo = [r for r in rounded if r["phone"] in ("uw", "ow")]
+    uo = [r for r in rows_round if r["phone"] in ("uw", "ow")]
     if uo:
         ok = [r for r in uo if r["upper_mm"] >= 3.0 and r["lower_mm"] >= 3.0 and r["narrower_pct"] >= 15.0]
         targets[f"held-out lines: every /uw ow/ with both lips >= 3 mm forward and the mouth >= 15 % narrower "
