@@ -296,6 +296,8 @@ LABIODENTALS = ("f", "v")
 ROUNDED = ("uw", "ow", "w")
 SPREAD = ("iy",)
 OPEN_VOWELS = ("aa", "ae", "ao", "aw", "ay")
+ALVEOLARS = ("t", "d", "n", "l")
+VELARS = ("k", "g", "ng")
 
 
 def mouth_checks(head: "Head | Mouth", perf: Performance) -> dict[str, Any]:
@@ -305,7 +307,9 @@ def mouth_checks(head: "Head | Mouth", perf: Performance) -> dict[str, Any]:
     rest), lower lip to upper incisors at /f v/, protrusion at /uw ow w/ (`value` the lips' mean, `upper`, `lower`,
     `narrower_pct` how much narrower the mouth is, %, and with a mouth opening its largest open part in the front
     view, `opening_mm2`, `opening_width_mm`, `opening_height_mm`) and mouth width at /iy/ against the first frame
-    (the rest the line starts from), and the jaw's opening per vowel. Phones the line lacks are left out; a head
+    (the rest the line starts from), the jaw's opening per vowel, and the tongue's reach (core.speech.tongue_reach:
+    `tongue.blade_to_palate_mm` at /t d n l/, `tongue.dorsum_to_palate_mm` at /k g ng/, with the jaw and the tongue
+    curves of that frame). Phones the line lacks are left out; a head
     without lip landmarks (or upper teeth, for /f v/) gives what it can."""
     from . import mouth
     from .phones import VOWELS
@@ -360,4 +364,25 @@ def mouth_checks(head: "Head | Mouth", perf: Performance) -> dict[str, Any]:
     except MimeticError as e:
         out["teeth_unmeasured"] = str(e)
     out["jaw_rad"] = [{"phone": p, "t": t, "value": float(perf.jaw_rotation[f])} for p, f, t in centres(VOWELS)]
+    tongue_phones = centres(ALVEOLARS + VELARS)
+    if tongue_phones:
+        from ..anatomy.tongue_shapes import PARAMETERS as TONGUE
+        from .tongue_reach import TongueReach
+
+        try:
+            reach = TongueReach(head.head if isinstance(head, mouth.Mouth) else head)
+        except MimeticError as e:
+            out["tongue_unmeasured"] = str(e)
+        else:
+            rows = {"blade_to_palate_mm": [], "dorsum_to_palate_mm": []}
+            for p, f, t in tongue_phones:
+                values = {k: float(perf.curves.values[k][f]) for k in TONGUE if k in perf.curves.values}
+                jaw = float(perf.jaw_rotation[f])
+                if p in ALVEOLARS:
+                    rows["blade_to_palate_mm"].append({"phone": p, "t": t,
+                                                       "value": 1e3 * reach.blade_to_palate(values, jaw)})
+                else:
+                    rows["dorsum_to_palate_mm"].append({"phone": p, "t": t,
+                                                        "value": 1e3 * reach.dorsum_to_palate(values, jaw)})
+            out["tongue"] = rows
     return out

@@ -21,10 +21,11 @@ spoken by espeak-ng, on the generic head in Blender (the bpy wheel):
     MBROLA score, espeak-ng speech against its own phone events (phone boundaries: median and 90th percentile), and
     the two recordings of a person (no timings exist): how far the aligned words run outside the voiced region.
 (g) the mouth at the labiodentals and the rounded vowels of held-out lines (MOUTH_TEXTS, espeak-ng; the bake
-    report's mouth figures, core.speech.mouth): lower lip to the upper incisal edges at every /f v/; at every
-    /uw ow w/ both lips' protrusion against rest, how much narrower the mouth is, and its largest open part in the
-    front view (width x height); the issue 14 targets (>= 90 % of /f v/ within 1 mm; at /uw ow/ both lips >= 3 mm
-    forward, >= 15 % narrower, a round opening: <= 20 mm wide and at least 0.3 times as high) as yes/no lines.
+    report's mouth figures, core.speech.mouth): lower lip to the upper incisal edges at every /f v/; at every /uw ow w/
+    both lips' protrusion against rest, how much narrower the mouth is, and its largest open part in the front view
+    (width x height); the tongue's blade (/t d n l/) and dorsum (/k g ng/) to the palate (figures only); the issue 14
+    targets (>= 90 % of /f v/ within 1 mm; at /uw ow/ both lips >= 3 mm forward, >= 15 % narrower, a round opening: <=
+    20 mm wide and at least 0.3 times as high) as yes/no lines.
 """
 
 import json
@@ -348,7 +349,7 @@ def mouth_section(report):
         print("  (skipping (g): espeak-ng is not installed)")
         return {}
     print("\nmimetic bench speech — the mouth at /f v/ and /uw ow w/ ...", flush=True)
-    labio, rows_round = [], []
+    labio, rows_round, tongue = [], [], []
     mimetic.register()
     try:
         bpy.ops.wm.read_homefile(use_empty=True)
@@ -358,6 +359,10 @@ def mouth_section(report):
             _, _, _, rep, plan = run_one(skin, lambda t=text: speech.load_input(text=t))
             plan.source.close()
             m = rep["mouth"]
+            for key, part in (("blade_to_palate_mm", "blade"), ("dorsum_to_palate_mm", "dorsum")):
+                for c in m.get("tongue", {}).get(key, []):
+                    tongue.append({"input": text[:26], "phone": c["phone"], "t_s": c["t"], "part": part,
+                                   "to_palate_mm": c["value"]})
             for c in m.get("lower_lip_to_upper_teeth_mm", []):
                 labio.append({"input": text[:26], "phone": c["phone"], "t_s": c["t"], "teeth_mm": c["value"]})
             for c in m.get("protrusion_mm", []):
@@ -370,7 +375,7 @@ def mouth_section(report):
     finally:
         bpy.ops.wm.read_homefile(use_empty=True)
         mimetic.unregister()
-    report["mouth_labiodentals"], report["mouth_rounded"] = labio, rows_round
+    report["mouth_labiodentals"], report["mouth_rounded"], report["tongue"] = labio, rows_round, tongue
     cols = [("input", 26, None), ("phone", 5, None), ("t_s", 6, "{:.3f}"), ("teeth_mm", 8, "{:.2f}")]
     print("\n" + table(labio, cols, "(g) lower lip to the upper incisal edges at every /f v/ centre (mm)"))
     cols = [("input", 26, None), ("phone", 5, None), ("t_s", 6, "{:.3f}"), ("upper_mm", 8, "{:.2f}"),
@@ -378,6 +383,10 @@ def mouth_section(report):
             ("opening_mm2", 11, "{:.0f}")]
     print("\n" + table(rows_round, cols, "(g) at every /uw ow w/ centre: protrusion against rest, narrowing, the open "
                                        "part in the front view (mm)"))
+    cols = [("input", 26, None), ("phone", 5, None), ("t_s", 6, "{:.3f}"), ("part", 6, None),
+            ("to_palate_mm", 12, "{:.2f}")]
+    print("\n" + table(tongue, cols, "(g) the tongue at every /t d n l/ (blade) and /k g ng/ (dorsum) centre: least "
+                                    "distance to the palate (mm; at rest 16 and 8)"))
     targets = {}
     if labio:
         n = sum(r["teeth_mm"] <= 1.0 for r in labio)

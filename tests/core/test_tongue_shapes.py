@@ -169,3 +169,37 @@ def test_coarticulated_tongue_curves_reach_the_targets_at_isolated_phones():
     # The engine takes none of them.
     muscles, jaw = co.engine_params({"tongue_tip_raise": 1.0, "jaw_rotation": 0.04})
     assert muscles == {} and jaw == 0.04
+
+
+def test_the_reports_tongue_reach_agrees_with_brute_force(parts, drive):
+    """core.speech.tongue_reach (the bake report's tongue figures) against the brute-force distances above, held
+    phones; then in a performance of /aa t aa k aa/ the report gives each /t/ and /k/ centre."""
+    from mimetic.core.sim.engine import Engine
+    from mimetic.core.speech.performance import SpeechOptions, mouth_checks, perform, speech_curves
+    from mimetic.core.speech.phones import PhoneTrack
+    from mimetic.core.speech.tongue_reach import TongueReach
+
+    head, p, rig = parts
+    reach = TongueReach(head)
+    pal = p["cranium"]
+    for phone, part, measure in (("t", reach.blade, reach.blade_to_palate), ("k", reach.dorsum,
+                                                                             reach.dorsum_to_palate)):
+        for values, rot in ((tongue_of(phone), jaw_of(phone)), ({}, 0.0)):
+            brute = point_triangle_distances(posed(head, rig, values, rot)[part], pal.vertices, pal.faces).min()
+            assert measure(values, rot) == pytest.approx(brute, abs=1e-9)
+    assert reach.blade_to_palate(tongue_of("t"), jaw_of("t")) < 1.0 * MM < 10 * MM < reach.blade_to_palate({}, 0.0)
+    segs, t = [], 0.0
+    for ph, d in (("sil", 0.3), ("aa", 0.15), ("t", 0.08), ("aa", 0.15), ("k", 0.08), ("aa", 0.15), ("sil", 0.3)):
+        segs.append(Segment(t, t + d, ph))
+        t += d
+    curves = speech_curves(PhoneTrack(segs, "<test>", "csv", t), SpeechOptions(blink=False, head_motion=False))
+    perf = perform(Engine(head, drive), curves)
+    try:
+        tongue = mouth_checks(head, perf)["tongue"]
+    finally:
+        perf.close()
+    (blade,), (dorsum,) = tongue["blade_to_palate_mm"], tongue["dorsum_to_palate_mm"]
+    assert (blade["phone"], dorsum["phone"]) == ("t", "k")
+    # Between open vowels the jaw is partly open at the consonants: closer than at rest, not on the palate.
+    assert 0.0 < blade["value"] < 1e3 * reach.blade_to_palate({}, 0.0)
+    assert 0.0 < dorsum["value"] < 1e3 * reach.dorsum_to_palate({}, 0.0)
