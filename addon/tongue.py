@@ -22,7 +22,7 @@ RECORD_BASIS = "tongue_basis"
 def local_displacements(head, count):
     """name -> (count, 3) float32 displacement at full value in the tongue object's local frame (the jaw's rest frame
     J, metres), or a str saying why there are none."""
-    from ..core.anatomy.tongue_shapes import PARAMETERS, TongueRig
+    from ..core.anatomy.tongue_shapes import SHAPES, TongueRig
 
     mesh = head.parts.get("tongue")
     if mesh is None:
@@ -31,13 +31,13 @@ def local_displacements(head, count):
         return (f"the tongue object has {count} vertices, the head data {len(mesh.vertices)}: no tongue keys "
                 f"(rebuild the head to animate the tongue)")
     try:
-        rig = TongueRig(mesh.vertices)
+        rig = TongueRig(mesh.vertices, head.tmj_origin, head.tmj_axis)
     except MimeticError as e:
         return str(e)
     J = part_frames.jaw_frame(head.skull_to_head, head.tmj_origin, head.tmj_axis)
     # Skull-frame displacement -> head frame (the affine's linear part) -> the jaw's rest frame (J's inverse).
     L = np.linalg.inv(J)[:3, :3] @ np.asarray(head.skull_to_head, float)[:3, :3]
-    return {name: (rig.displacement(name) @ L.T).astype(np.float32) for name in PARAMETERS}
+    return {name: (rig.displacement(name) @ L.T).astype(np.float32) for name in SHAPES}
 
 
 def write_keys(tongue, head, curves, frames, made, prefix, new_action, add_curve, push_to_track):
@@ -67,6 +67,8 @@ def write_keys(tongue, head, curves, frames, made, prefix, new_action, add_curve
     made.append(("action", action.name))
     names = []
     for name, d in shapes.items():
+        if name not in values:
+            continue            # curves made without that shape (a jaw compensation)
         kb = tongue.shape_key_add(name=prefix + "tongue " + name[len("tongue_"):], from_mix=False)
         made.append(("tongue_key", tongue, kb.name))
         kb.relative_key = ref
@@ -120,17 +122,17 @@ class PreviewTongue:
     (addon.shown_positions: an earlier bake's keys are muted meanwhile). Build it with preview_tongue()."""
 
     def __init__(self, tongue, fields, curves):
-        from ..core.anatomy.tongue_shapes import PARAMETERS
         from .shown_positions import ShownPositions
 
         self.tongue = tongue
         self.shown = ShownPositions(tongue.data)
         n = len(tongue.data.vertices)
         self.rest = self.shown.saved.reshape(n, 3).copy()
-        self.names = [k for k in PARAMETERS if k in curves.values]
+        values = curves.tongue
+        self.names = [k for k in fields if k in values]
         self.fields = np.stack([fields[k] for k in self.names]).astype(np.float32)        # (p, n, 3)
         self.times = np.asarray(curves.times, np.float64)
-        self.values = np.stack([np.asarray(curves.values[k], np.float64) for k in self.names])  # (p, frames)
+        self.values = np.stack([np.asarray(values[k], np.float64) for k in self.names])    # (p, frames)
         self.buffer = np.empty((n, 3), np.float32)
 
     def at(self, t):
@@ -150,13 +152,12 @@ class PreviewTongue:
 def preview_tongue(skin, head, curves):
     """A PreviewTongue for the head of `skin` along `curves`, or (None, why) when there is nothing to shape: no
     tongue object, no tongue curves, or a tongue mesh that no longer matches the head data."""
-    from ..core.anatomy.tongue_shapes import PARAMETERS
     from .scene import head_objects
 
     tongue = head_objects(skin).get("TONGUE")
     if tongue is None:
         return None, "the head has no tongue object"
-    if not any(np.any(np.asarray(curves.values.get(k, 0.0)) != 0) for k in PARAMETERS):
+    if not any(np.any(np.asarray(v) != 0) for v in curves.tongue.values()):
         return None, "the line does not move the tongue"
     fields = local_displacements(head, len(tongue.data.vertices))
     if isinstance(fields, str):

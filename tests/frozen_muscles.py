@@ -7,7 +7,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from mimetic.core.anatomy.muscles import PosedMuscles
+from mimetic.core.anatomy.muscles import TUCK_SHARE, PosedMuscles
 from mimetic.core.errors import MimeticError
 
 
@@ -65,7 +65,8 @@ def contract_sphincter(poly, c, protrusion, muscle, fibre_factor):
     along = rel @ u
     radial = rel - along[:, None] * u
     shrink = 1.0 - muscle.max_contraction * np.clip(c, 0.0, 1.0)
-    shift = np.clip(protrusion, -1.0, 1.0) * muscle.max_protrusion * fibre_factor
+    p = float(np.clip(protrusion, -1.0, 1.0))
+    shift = (TUCK_SHARE * p if p < 0 else p) * muscle.max_protrusion * fibre_factor
     return o + (along + shift)[:, None] * u + shrink * radial
 
 

@@ -35,7 +35,8 @@ EXPRESSIONS = (
                note="zygomatici pull the lip corners up and back; a little levator and buccinator"),
     # Paper §5.1: "during the articulation of an /f/, the upper lip is protruded much more than the lower lip"; the
     # lower lip rises to the upper teeth (contraction draws it in toward the axis).
-    # (Protrusions are shares of the sphincters' max_protrusion, 18 mm since issue 14; these were 0.85 and 0.1 of 9.)
+    # (Protrusions are shares of the sphincters' max_protrusion, 18 mm forward since issue 14; these were 0.85 and 0.1
+    # of 9.)
     Expression("f", "/f/", {"orbicularis_oris_upper.protrusion": 0.425, "orbicularis_oris_lower.protrusion": 0.05,
                             "lip_teeth": 1.0,
                             "orbicularis_oris_lower": 0.35, **_both("levator_labii_superioris", 0.3)},

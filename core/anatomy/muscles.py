@@ -31,6 +31,11 @@ DEFAULT_MUSCLES = Path(__file__).parents[1] / "data" / "muscles.toml"
 KINDS = ("linear", "sphincter")
 BONES = ("cranium", "mandible")
 
+# A lip tucks in (negative protrusion) at most this share of its max_protrusion: the teeth are right behind it. With
+# the sphincters' 18 mm (forward: a rounded /uw/ needs it) a full tuck of 18 mm pushed five lip nodes of the Lee
+# Perry-Smith scan into its teeth that the walls could not settle; 9 mm back is the tuck of before.
+TUCK_SHARE = 0.5
+
 
 @dataclass
 class Muscle:
@@ -291,15 +296,21 @@ def contract_sphincter(poly: np.ndarray, c: float, protrusion: float, muscle: Mu
                        fibre_factor: float) -> np.ndarray:
     """Contracted sphincter fibre (paper §5.1, central axis): the part of each point orthogonal to the axis shrinks
     by max_contraction·c; the point moves along the axis by protrusion·max_protrusion·fibre_factor (protrusion in
-    [-1, 1]: negative tucks the lips in)."""
+    [-1, 1]: negative tucks the lips in, by at most TUCK_SHARE of max_protrusion)."""
     # Every sphincter has its axis (load_muscle_set sets both, fit_to_head carries them).
     o, u = cast(np.ndarray, muscle.axis_origin), cast(np.ndarray, muscle.axis_direction)
     rel = poly - o
     along = rel @ u
     radial = rel - along[:, None] * u
     shrink = 1.0 - muscle.max_contraction * np.clip(c, 0.0, 1.0)
-    shift = np.clip(protrusion, -1.0, 1.0) * muscle.max_protrusion * fibre_factor
+    shift = _travel(np.clip(protrusion, -1.0, 1.0)) * muscle.max_protrusion * fibre_factor
     return o + (along + shift)[:, None] * u + shrink * radial
+
+
+def _travel(protrusion):
+    """The share of max_protrusion a protrusion in [-1, 1] moves along the axis: itself forward, TUCK_SHARE of it
+    back."""
+    return np.where(protrusion < 0.0, TUCK_SHARE * protrusion, protrusion)
 
 
 def segment_ellipsoids(rest: np.ndarray, current: np.ndarray, width: float,
@@ -687,7 +698,7 @@ class MusclePlan:
         t = (s - frame.cumulative.take(g)) / frame.span.take(g)
         Q[:, self._lin_rows] = frame.base.take(g, 0) + t[..., None] * frame.step.take(g, 0)
         # Sphincters (contract_sphincter): the radial part shrinks, the point moves along the axis.
-        shift = np.minimum(np.maximum(pr, -1.0), 1.0).take(self._sph_index, 1) * self._sph_max_protrusion \
+        shift = _travel(np.minimum(np.maximum(pr, -1.0), 1.0)).take(self._sph_index, 1) * self._sph_max_protrusion \
             * self._sph_share
         Q[:, self._sph_rows] = (frame.axis_origin + (frame.along + shift)[..., None] * frame.axis_direction
                                 + keep.take(self._sph_muscle, 1)[..., None] * frame.radial)

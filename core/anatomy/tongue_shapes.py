@@ -14,6 +14,15 @@ The parameters, each in [0, 1] (full value = the shape key at 1):
     tongue_dorsum_raise  the back of the body rises toward the palate and narrows (/k g ng/)
     tongue_body_lower    the body drops onto the floor of the mouth, the blade most (open vowels)
 
+and two jaw compensations (JAW_COMPENSATION; values in radians, 0 up to the jaw's range): the raise fields are shaped
+for the jaw of their own phone (/t/ 0.04 rad, /k/ 0.06), so between open vowels, with the jaw opened farther, the
+raised tip or dorsum rode down with it and stopped short of the palate (1-3 mm in running speech). A compensation
+counter-rotates what its raise lifts about the TMJ axis: per radian −a × (x − o) for the raised shape x, weighted by
+how far the raise moves each vertex (1 where it moves half its most or more, smoothly to 0 where it does not); its
+value, the raise times the jaw's opening past the phone's (core.speech.performance.tongue_jaw_compensation), brings
+the part back to where the raise put it. Linearised: at 0.1 rad the rotation's error is ~r·θ²/2 ≈ 0.3 mm. The rig
+needs the TMJ for them (TongueRig's tmj_origin, tmj_axis).
+
 The fields (why they keep the volume and do not fold):
 
 * tip_raise and tip_forward are a beam map. The tongue's midline c0(y) = (y, z_c(y)) (its mid height along its
@@ -45,6 +54,12 @@ import numpy.typing as npt
 from ..errors import MimeticError
 
 PARAMETERS = ("tongue_tip_raise", "tongue_tip_forward", "tongue_dorsum_raise", "tongue_body_lower")
+# The jaw compensations (module docstring): name -> the raise whose lifted part it counter-rotates.
+JAW_COMPENSATION = {"tongue_tip_jaw": "tongue_tip_raise", "tongue_dorsum_jaw": "tongue_dorsum_raise"}
+# Every shape the rig makes (one shape key each in a bake).
+SHAPES = PARAMETERS + tuple(JAW_COMPENSATION)
+# A compensation's value is radians of counter-rotation, at most the jaw's opening range (core.anatomy.jaw).
+COMPENSATION_MAX = 0.6
 
 # tip_raise: the blade in front of ANCHOR (m behind the tip) bends; the turn grows smoothly from 0 at the anchor to
 # TIP_RAISE_TURN (rad) at TIP_RAISE_SPAN in front of it and stays there to the tip; the same zone stretches by up to
@@ -77,10 +92,12 @@ def _smoothstep(x):
 class TongueRig:
     """The tongue's shape fields for one tongue mesh.
 
-    rest: (n, 3) float64, metres, the tongue at rest in the skull frame. Raises MimeticError for a mesh too small to
-    carry a rig (fewer than 8 vertices or less than 2 cm long)."""
+    rest: (n, 3) float64, metres, the tongue at rest in the skull frame. tmj_origin, tmj_axis: (3,) skull frame, the
+    jaw's hinge (core.anatomy.head.Head): needed for the jaw compensations only. Raises MimeticError for a mesh too
+    small to carry a rig (fewer than 8 vertices or less than 2 cm long)."""
 
-    def __init__(self, rest: npt.ArrayLike) -> None:
+    def __init__(self, rest: npt.ArrayLike, tmj_origin: npt.ArrayLike | None = None,
+                 tmj_axis: npt.ArrayLike | None = None) -> None:
         v = np.asarray(rest, np.float64)
         if v.ndim != 2 or v.shape[1] != 3 or len(v) < 8 or not np.all(np.isfinite(v)):
             raise MimeticError(f"tongue: need (n >= 8, 3) finite vertices, got shape {v.shape}")
@@ -107,6 +124,16 @@ class TongueRig:
         self.mid = np.convolve(np.pad(0.5 * (top + bottom), 6, mode="edge"), g, mode="valid")
         self.bottom = np.convolve(np.pad(bottom, 6, mode="edge"), g, mode="valid")
         self._fields = {name: self._field(name) for name in PARAMETERS}
+        if tmj_origin is not None and tmj_axis is not None:
+            axis = np.asarray(tmj_axis, np.float64)
+            axis = axis / np.linalg.norm(axis)
+            origin = np.asarray(tmj_origin, np.float64)
+            for name, raise_ in JAW_COMPENSATION.items():
+                d = self._fields[raise_]
+                # Full where the raise moves a vertex at least half its most, fading to 0 where it does not move.
+                lifted = np.linalg.norm(d, axis=1)
+                w = _smoothstep(np.minimum(lifted / max(0.5 * float(lifted.max()), 1e-12), 1.0))
+                self._fields[name] = -np.cross(axis, v + d - origin) * w[:, None]
 
     # --- the fields -----------------------------------------------------------------------------------------------
 
@@ -170,22 +197,29 @@ class TongueRig:
     # --- use ------------------------------------------------------------------------------------------------------
 
     def displacement(self, name: str) -> np.ndarray:
-        """(n, 3) float64 metres, skull frame: parameter `name` at full value (its shape key minus the rest)."""
+        """(n, 3) float64 metres, skull frame: parameter `name` at full value (its shape key minus the rest); for a
+        jaw compensation, per radian."""
+        return self._field_of(name).copy()
+
+    def _field_of(self, name):
         if name not in self._fields:
-            raise MimeticError(f"unknown tongue parameter '{name}' (known: {', '.join(PARAMETERS)})")
-        return self._fields[name].copy()
+            if name in JAW_COMPENSATION:
+                raise MimeticError(f"tongue: '{name}' needs the rig built with the jaw's hinge (tmj_origin, tmj_axis)")
+            raise MimeticError(f"unknown tongue parameter '{name}' (known: {', '.join(SHAPES)})")
+        return self._fields[name]
 
     def shape(self, values: Mapping[str, float]) -> np.ndarray:
         """(n, 3) float64 metres, skull frame: the rest plus each parameter's displacement times its value (the linear
-        blend Blender's shape keys give). values: name -> value in [0, 1]; missing names are 0."""
+        blend Blender's shape keys give). values: name -> value in [0, 1] (a jaw compensation: radians in [0,
+        COMPENSATION_MAX]); missing names are 0."""
         out = self.rest.copy()
         for name, value in values.items():
-            if name not in self._fields:
-                raise MimeticError(f"unknown tongue parameter '{name}' (known: {', '.join(PARAMETERS)})")
+            field = self._field_of(name)
             value = float(value)
-            if not (np.isfinite(value) and -1e-9 <= value <= 1 + 1e-9):
-                raise MimeticError(f"tongue parameter '{name}' = {value:g} is outside [0, 1]")
-            out += min(max(value, 0.0), 1.0) * self._fields[name]
+            top = COMPENSATION_MAX if name in JAW_COMPENSATION else 1.0
+            if not (np.isfinite(value) and -1e-9 <= value <= top + 1e-9):
+                raise MimeticError(f"tongue parameter '{name}' = {value:g} is outside [0, {top:g}]")
+            out += min(max(value, 0.0), top) * field
         return out
 
     def tip_index(self) -> int:

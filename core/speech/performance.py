@@ -27,6 +27,7 @@ if TYPE_CHECKING:
     from ..anatomy.eyelids import Eyelids
     from ..anatomy.head import Head
     from ..sim.engine import Engine
+    from .coarticulation import Articulation
     from .mouth import Mouth
     from .phones import PhoneTrack
 
@@ -58,7 +59,9 @@ class SpeechOptions:
 class SpeechCurves:
     """times: (frames,) float64 s. values: parameter name (core.speech.coarticulation.PARAMETERS) -> (frames,) float64.
     blink: (frames,) float64 eyelid closure in [0, 1]; head_rotation: (frames, 3) float64 radians about x, y, z;
-    track: the PhoneTrack they came from; fps."""
+    track: the PhoneTrack they came from; fps. tongue_jaw: the tongue's jaw compensations
+    (core.anatomy.tongue_shapes.JAW_COMPENSATION name -> (frames,) radians, tongue_jaw_compensation), derived from the
+    values; empty when made without them."""
 
     times: np.ndarray
     values: dict[str, np.ndarray]
@@ -66,6 +69,7 @@ class SpeechCurves:
     head_rotation: np.ndarray
     track: "PhoneTrack"
     fps: float
+    tongue_jaw: dict[str, np.ndarray] = field(default_factory=dict)
 
     @property
     def frames(self) -> int:
@@ -73,10 +77,10 @@ class SpeechCurves:
 
     @property
     def tongue(self) -> dict[str, np.ndarray]:
-        """The tongue's curves (core.anatomy.tongue_shapes.PARAMETERS, each (frames,) in [0, 1]) among the values;
-        empty for curves made without them."""
+        """The tongue's curves: its parameters (core.anatomy.tongue_shapes.PARAMETERS, each (frames,) in [0, 1]) among
+        the values, and its jaw compensations (tongue_jaw, radians); empty for curves made without them."""
         from ..anatomy.tongue_shapes import PARAMETERS as TONGUE
-        return {k: self.values[k] for k in TONGUE if k in self.values}
+        return {k: self.values[k] for k in TONGUE if k in self.values} | self.tongue_jaw
 
     def frame_params(self, i: int) -> tuple[dict[str, float], float]:
         """(muscles dict, jaw_rotation) for the engine at frame i."""
@@ -204,7 +208,30 @@ def speech_curves(track: "PhoneTrack", options: SpeechOptions | None = None) -> 
         blink = blink * w
         head = head * w[:, None]
     return SpeechCurves(times, values, np.asarray(blink, np.float64), np.asarray(head, np.float64), track,
-                        float(options.fps))
+                        float(options.fps), tongue_jaw_compensation(values, table))
+
+
+# The phones whose jaw each tongue raise is shaped for (core.anatomy.tongue_shapes: the tip reaches the ridge with the
+# jaw at /t/'s opening, the dorsum the palate at /k/'s).
+COMPENSATED_AT = {"tongue_tip_jaw": "t", "tongue_dorsum_jaw": "k"}
+
+
+def tongue_jaw_compensation(values: dict[str, np.ndarray], table: "Articulation") -> dict[str, np.ndarray]:
+    """name (core.anatomy.tongue_shapes.JAW_COMPENSATION) -> (frames,) radians: the raise's curve times the jaw's
+    opening past the opening of the phone the raise is shaped for (COMPENSATED_AT; the articulation's target), so a
+    /t/ between open vowels still reaches the ridge. values: the coarticulated curves (name -> (frames,)); {} without
+    the jaw or the raises."""
+    from ..anatomy.tongue_shapes import JAW_COMPENSATION
+
+    jaw = values.get("jaw_rotation")
+    if jaw is None:
+        return {}
+    out = {}
+    for name, raise_ in JAW_COMPENSATION.items():
+        if raise_ in values:
+            ref = float(table.target(COMPENSATED_AT[name])["jaw_rotation"])
+            out[name] = np.asarray(values[raise_], np.float64) * np.maximum(np.asarray(jaw, np.float64) - ref, 0.0)
+    return out
 
 
 def perform(engine: "Engine", curves: SpeechCurves, eyelids: "Eyelids | None" = None,
@@ -366,7 +393,6 @@ def mouth_checks(head: "Head | Mouth", perf: Performance) -> dict[str, Any]:
     out["jaw_rad"] = [{"phone": p, "t": t, "value": float(perf.jaw_rotation[f])} for p, f, t in centres(VOWELS)]
     tongue_phones = centres(ALVEOLARS + VELARS)
     if tongue_phones:
-        from ..anatomy.tongue_shapes import PARAMETERS as TONGUE
         from .tongue_reach import TongueReach
 
         try:
@@ -376,7 +402,7 @@ def mouth_checks(head: "Head | Mouth", perf: Performance) -> dict[str, Any]:
         else:
             rows = {"blade_to_palate_mm": [], "dorsum_to_palate_mm": []}
             for p, f, t in tongue_phones:
-                values = {k: float(perf.curves.values[k][f]) for k in TONGUE if k in perf.curves.values}
+                values = {k: float(v[f]) for k, v in perf.curves.tongue.items()}
                 jaw = float(perf.jaw_rotation[f])
                 if p in ALVEOLARS:
                     rows["blade_to_palate_mm"].append({"phone": p, "t": t,

@@ -33,7 +33,7 @@ class TongueReach:
             raise MimeticError(f"head '{head.name}': no {'tongue' if tongue is None else 'cranium'} to measure the "
                                f"tongue's reach against")
         self.head = head
-        self.rig = TongueRig(tongue.vertices)
+        self.rig = TongueRig(tongue.vertices, head.tmj_origin, head.tmj_axis)
         y = self.rig.rest[:, 1]
         self.blade = y < self.rig.tip_y + BLADE
         self.dorsum = y > self.rig.tip_y + DORSUM_FROM
@@ -42,8 +42,8 @@ class TongueReach:
         self.bvh = build_bvh(self.palate_v, self.palate_f)
 
     def tongue(self, values: Mapping[str, float], jaw_rotation: float) -> np.ndarray:
-        """(n, 3) float64 metres, head frame: the tongue shaped by values (tongue parameter -> [0, 1]) on the jaw opened
-        by jaw_rotation (rad)."""
+        """(n, 3) float64 metres, head frame: the tongue shaped by values (core.anatomy.tongue_shapes.SHAPES name ->
+        value, the jaw compensations included) on the jaw opened by jaw_rotation (rad)."""
         from ..anatomy.jaw import rotation_matrix
 
         head = self.head

@@ -80,7 +80,6 @@ def test_a_line_shapes_the_tongue_at_the_shown_frame_and_restores_it(skin):
     tongue keys are muted meanwhile; on stop the tongue is back bit for bit."""
     from mimetic.addon import pose
     from mimetic.addon.tongue import local_displacements
-    from mimetic.core.anatomy.tongue_shapes import PARAMETERS
     from mimetic.core.realtime.worker import COMPONENTS, CurveInputs, direct_run
     from mimetic.core.sim.engine import Engine
 
@@ -103,8 +102,8 @@ def test_a_line_shapes_the_tongue_at_the_shown_frame_and_restores_it(skin):
                 t_sim = float(session.interpolator.params[COMPONENTS.index("t_sim")])
                 x = np.empty_like(ref)
                 tongue.data.shape_keys.reference_key.points.foreach_get("co", x)
-                want = ref.reshape(n, 3) + sum(np.interp(t_sim, curves.times, curves.values[k]) * fields[k]
-                                               for k in PARAMETERS)
+                want = ref.reshape(n, 3) + sum(np.interp(t_sim, curves.times, v) * fields[k]
+                                               for k, v in curves.tongue.items())
                 shown.append(np.abs(x.reshape(n, 3) - want).max())
                 peaks.append(np.linalg.norm(x.reshape(n, 3) - ref.reshape(n, 3), axis=1).max())
             time.sleep(1 / 60)

@@ -4,12 +4,13 @@ the tongue object, which rides on the keyed jaw; on Blender's evaluated meshes t
 replace and remove exactly those keys; a head without a tongue bakes without them."""
 
 import numpy as np
+import pytest
 
 import bpy
 
 from mimetic.addon import speech as asp
 from mimetic.addon.scene import head_objects
-from mimetic.core.anatomy.tongue_shapes import PARAMETERS
+from mimetic.core.anatomy.tongue_shapes import SHAPES
 from tests.blender.test_speech import centre_frames, track_of
 from tests.brute_force import point_triangle_distances
 
@@ -33,7 +34,8 @@ def test_a_bake_keys_the_tongue_and_its_tip_meets_the_ridge_at_t(skin, generic):
     plan = asp.plan_bake(skin, asp.SpeechInput(track_of("t aa k", step=0.15)), mode="compressed", keys=4,
                          blink=False, head_motion=False)
     report = asp.apply_bake(skin, plan)
-    names = {f"{asp.KEY_PREFIX}tongue {p[len('tongue_'):]}" for p in PARAMETERS}
+    # One key per tongue parameter and per jaw compensation (core.anatomy.tongue_shapes.SHAPES).
+    names = {f"{asp.KEY_PREFIX}tongue {p[len('tongue_'):]}" for p in SHAPES}
     assert {k.name for k in tongue.data.shape_keys.key_blocks} == names | {"Basis"}
     assert [t.name for t in tongue.data.shape_keys.animation_data.nla_tracks] == [asp.TRACK]
     assert not [w for w in report["warnings"] if "tongue" in w]
@@ -52,6 +54,10 @@ def test_a_bake_keys_the_tongue_and_its_tip_meets_the_ridge_at_t(skin, generic):
     assert gap(t, front) <= 1.0 * MM                  # the tip on the ridge at the /t/ centre
     assert gap(k, back) <= 1.5 * MM                   # the dorsum at the palate at the /k/ centre
     assert gap(0, front) > 10 * MM and gap(0, back) > 6 * MM          # at rest, far from both
+    # The report's tongue figures (core.speech.tongue_reach) are what Blender's evaluated keys show.
+    tongue_report = report["mouth"]["tongue"]
+    assert tongue_report["blade_to_palate_mm"][0]["value"] == pytest.approx(1e3 * gap(t, front), abs=0.02)
+    assert tongue_report["dorsum_to_palate_mm"][0]["value"] == pytest.approx(1e3 * gap(k, back), abs=0.02)
     # The tongue also follows the keyed jaw: at the /aa/ centre it is lower than at rest.
     (a,) = centre_frames(plan, "aa")
     scene.frame_set(int(plan.start_frame + a))

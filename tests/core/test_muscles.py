@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from mimetic.core.anatomy.muscles import (
+    TUCK_SHARE,
     Connection,
     Muscle,
     arc_lengths,
@@ -75,7 +76,8 @@ def test_sphincter_keeps_its_axis_and_protrudes_with_the_gradient():
         assert np.allclose(np.arctan2(q[:, 2], q[:, 0]), np.arctan2(f[:, 2], f[:, 0]))  # stays in its plane
         assert np.allclose(q[:, 1] - f[:, 1], -0.008 * share)                            # protrudes along -Y
     tucked = contract_sphincter(m.fibres[0], 0.0, -0.5, m, 1.0)
-    assert np.allclose(tucked[:, 1] - m.fibres[0][:, 1], +0.004)                        # lips tucked in
+    # Lips tucked in: back by TUCK_SHARE (1/2) of the forward travel, 0.5 * 0.5 * 8 mm.
+    assert TUCK_SHARE == 0.5 and np.allclose(tucked[:, 1] - m.fibres[0][:, 1], +0.002)
 
 
 def test_bulging_keeps_each_ellipsoid_volume():

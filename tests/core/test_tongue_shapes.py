@@ -203,3 +203,42 @@ def test_the_reports_tongue_reach_agrees_with_brute_force(parts, drive):
     # Between open vowels the jaw is partly open at the consonants: closer than at rest, not on the palate.
     assert 0.0 < blade["value"] < 1e3 * reach.blade_to_palate({}, 0.0)
     assert 0.0 < dorsum["value"] < 1e3 * reach.dorsum_to_palate({}, 0.0)
+
+
+def test_the_jaw_compensation_reaches_the_palate_in_running_speech_without_entering_it(parts):
+    """Between open vowels the jaw is opened past a stop's own: the compensations (derived from the curves) bring the
+    blade and the dorsum back toward the palate (the report's measure, core.speech.tongue_reach), and at no frame of
+    the line does the tongue enter a tooth or the bone."""
+    from mimetic.core.speech.performance import SpeechOptions, speech_curves
+    from mimetic.core.speech.phones import PhoneTrack
+    from mimetic.core.speech.tongue_reach import TongueReach
+
+    head, p, _ = parts
+    reach = TongueReach(head)
+    segs, t = [], 0.0
+    for ph, d in (("sil", 0.3), ("aa", 0.14), ("t", 0.06), ("ae", 0.14), ("k", 0.06), ("aa", 0.14), ("n", 0.06),
+                  ("aa", 0.14), ("sil", 0.3)):
+        segs.append(Segment(t, t + d, ph))
+        t += d
+    curves = speech_curves(PhoneTrack(segs, "<test>", "csv", t), SpeechOptions(blink=False, head_motion=False))
+    assert set(curves.tongue) == set(ts.SHAPES)
+    jaw = curves.values["jaw_rotation"]
+    for seg, part in ((segs[2], "blade"), (segs[4], "dorsum"), (segs[6], "blade")):
+        f = int(round(seg.centre * curves.fps))
+        values = {k: float(v[f]) for k, v in curves.tongue.items()}
+        plain = {k: v for k, v in values.items() if k in ts.PARAMETERS}
+        measure = reach.blade_to_palate if part == "blade" else reach.dorsum_to_palate
+        # Opened past the stops' own (/t n/ 0.04, /k/ 0.06 rad): measured 0.059, 0.082, 0.057 rad; the part then
+        # 0.64, 0.81, 0.50 mm from the palate with the compensation, 1.79, 1.74, 1.51 mm without.
+        assert jaw[f] > 0.055
+        assert measure(values, jaw[f]) < 1.0 * MM < measure(plain, jaw[f])
+    # Every frame (core's BVH winding numbers, checked against brute force in tests/core/test_proximity.py).
+    from mimetic.core.geometry.proximity import winding_numbers
+
+    for f in range(curves.frames):
+        rot = float(jaw[f])
+        v = reach.tongue({k: float(x[f]) for k, x in curves.tongue.items()}, rot)
+        for m in (p["teeth_upper"], Jawed(p["teeth_lower"], head, rot), p["cranium"]):
+            assert not (winding_numbers(m.vertices, m.faces, v) > 0.5).any(), f
+    with pytest.raises(MimeticError, match="hinge"):
+        ts.TongueRig(p["tongue"].vertices).shape({"tongue_tip_jaw": 0.1})
