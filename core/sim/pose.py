@@ -36,9 +36,15 @@ class JawDrive:
 def solve(engine: "Engine", head: "Head", params: dict[str, float], jaw_rotation: float,
           jaw_translation: float) -> np.ndarray:
     """(n, 3) float64 posed skin positions, head frame: the engine's static solve (paper §5.3, the equilibrium)."""
-    # The engine of a pose runs on a JawDrive (addon.pose builds it so).
-    cast("JawDrive", engine.drive).mandible = mandible_transform(head, jaw_rotation, jaw_translation)
-    x = engine.static_solve(params, jaw_rotation=jaw_rotation, jaw_translation=jaw_translation)
+    # The engine of a pose runs on a JawDrive (addon.pose builds it so). The mandible is the pose's only for this
+    # solve: the same engine bakes speech afterwards, whose rest frames ask the drive without one (a stale open jaw
+    # left there moved the mandible's muscles in every later rest frame and muscles-mode key).
+    drive = cast("JawDrive", engine.drive)
+    drive.mandible = mandible_transform(head, jaw_rotation, jaw_translation)
+    try:
+        x = engine.static_solve(params, jaw_rotation=jaw_rotation, jaw_translation=jaw_translation)
+    finally:
+        drive.mandible = None
     if not np.isfinite(x).all():
         raise MimeticError("the static solve returned non-finite positions")
     return x

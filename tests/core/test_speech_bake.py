@@ -65,7 +65,11 @@ def test_static_pose_at_rest_is_the_rest(engine, head):
     x = solve(engine, head, {}, 0.0, 0.0)
     assert np.abs(x - engine.network.rest).max() < 1e-6
     opened = solve(engine, head, {}, 0.2, 0.0)
-    assert engine.drive.mandible is not None and np.abs(opened - x).max() > 1e-3
+    assert np.abs(opened - x).max() > 1e-3
+    # The pose's mandible is the drive's only during its solve: later solves at rest are at rest again.
+    assert engine.drive.mandible is None
+    assert np.abs(engine.static_solve({"orbicularis_oris_lower": 1.0}) - solve(
+        engine, head, {"orbicularis_oris_lower": 1.0}, 0.0, 0.0)).max() < 1e-9
 
 
 def test_the_report_measures_the_lip_seal_at_every_bilabial(engine, head):
@@ -86,3 +90,4 @@ def test_the_report_measures_the_lip_seal_at_every_bilabial(engine, head):
         f = int(round(c["t"] * 24.0))
         gmax, _ = mouth.lip_contact_gap(head, b.perf.positions[f])
         assert c["max"] == pytest.approx(1e3 * gmax, abs=1e-9)
+
