@@ -299,17 +299,33 @@ def head_pivot(head: "Head") -> np.ndarray:
     return np.asarray(head.to_head(np.asarray(head.tmj_origin, float)[None])[0], np.float64)
 
 
-def full_value_poses(engine: "Engine",
-                     parameters: Iterable[str] | None = None) -> tuple[dict[str, np.ndarray], dict[str, float]]:
-    """The muscles mode's keys: for each articulator parameter its static equilibrium alone at full value.
-    Returns (name -> (n, 3) float64 metre displacement from rest, name -> full value)."""
+# The contacts' keys in the muscles mode are corrective: a contact alone at rest is nothing a line shows (the lips
+# pressed together from rest, the lower lip hauled 6 mm up to the teeth), so its key is what it adds to the phone that
+# uses it — that phone's static pose with the contact minus without. On a 10 s text: 0.567 mm RMS, 8.03 mm max from the
+# exact frames; keys of the contacts alone gave 0.581 and 12.1 mm, no contact keys 0.581 and 8.04 mm.
+CONTACT_KEY_PHONES = {"lip_seal": "p", "lip_teeth": "f", "lip_round": "uw"}
+
+
+def full_value_poses(engine: "Engine", parameters: Iterable[str] | None = None,
+                     articulation: "Articulation | None" = None) -> tuple[dict[str, np.ndarray], dict[str, float]]:
+    """The muscles mode's keys: for each articulator parameter its static equilibrium alone at full value; for a
+    contact (CONTACT_KEY_PHONES) what it adds to its phone's pose (the phone's targets from `articulation`, default the
+    shipped table). Returns (name -> (n, 3) float64 metre displacement, name -> full value)."""
     from ..anatomy.jaw import ROTATION_RANGE
     from . import coarticulation
 
     parameters = parameters or coarticulation.ENGINE_PARAMETERS
+    table = articulation or coarticulation.default_articulation()
     rest = engine.network.rest
     keys, full = {}, {}
     for name in parameters:
+        if name in CONTACT_KEY_PHONES:
+            muscles, jaw = coarticulation.engine_params(table.target(CONTACT_KEY_PHONES[name]))
+            on = engine.static_solve({**muscles, name: 1.0}, jaw_rotation=jaw, jaw_translation=0.0)
+            off = engine.static_solve({**muscles, name: 0.0}, jaw_rotation=jaw, jaw_translation=0.0)
+            keys[name] = on - off
+            full[name] = 1.0
+            continue
         value = float(ROTATION_RANGE[1]) if name == "jaw_rotation" else 1.0
         muscles, jaw = coarticulation.engine_params({name: value})
         x = engine.static_solve(muscles, jaw_rotation=jaw, jaw_translation=0.0)

@@ -91,3 +91,36 @@ def test_the_report_measures_the_lip_seal_at_every_bilabial(engine, head):
         gmax, _ = mouth.lip_contact_gap(head, b.perf.positions[f])
         assert c["max"] == pytest.approx(1e3 * gmax, abs=1e-9)
 
+
+def test_the_muscles_modes_contact_keys_are_what_each_contact_adds_to_its_phone(engine, head):
+    """A contact alone at rest shows nothing a line has (lips pressed from rest): its key is its phone's pose with it
+    minus without (core.speech.performance.CONTACT_KEY_PHONES), which fits the frames better than the contact alone."""
+    from mimetic.core.speech import coarticulation as co
+    from mimetic.core.speech import performance as sp
+
+    phones = [("sil", 0.2), ("m", 0.08), ("aa", 0.14), ("f", 0.08), ("uw", 0.14), ("p", 0.07), ("aa", 0.14),
+              ("sil", 0.2)]
+    t, segs = 0.0, []
+    for p, d in phones:
+        segs.append(Segment(t, t + d, p))
+        t += d
+    b = bake.plan_speech(engine, head, PhoneTrack(segs, "<test>", "csv", t), "muscles", fps=24.0, seed=1,
+                         blink=False, head_motion=False)
+    D = b.perf.displacements
+    keys, full = sp.full_value_poses(engine)
+    art = co.default_articulation()
+    for name, phone in sp.CONTACT_KEY_PHONES.items():
+        m, j = co.engine_params(art.target(phone))
+        want = engine.static_solve({**m, name: 1.0}, jaw_rotation=j) - engine.static_solve({**m, name: 0.0},
+                                                                                          jaw_rotation=j)
+        assert np.allclose(keys[name], want, atol=1e-12) and full[name] == 1.0
+    alone = dict(keys)
+    for name in sp.CONTACT_KEY_PHONES:
+        m, j = co.engine_params({name: 1.0})
+        alone[name] = engine.static_solve(m, jaw_rotation=j) - engine.network.rest
+    W = bake.linear_weights(b.curves.values, full)
+    errors = {}
+    for label, basis in (("corrective", keys), ("alone", alone)):
+        approx = np.einsum("fk,knd->fnd", W, np.stack([basis[k] for k in full]))
+        errors[label] = mm_error(approx, D)
+    assert errors["corrective"][0] < errors["alone"][0] and errors["corrective"][1] < errors["alone"][1], errors
