@@ -150,9 +150,13 @@ def test_synthetic_lip_contact_gap_is_the_3d_distance_between_the_edges():
     assert gmax == pytest.approx(2 * MM, abs=1e-12) and gmed == pytest.approx(0.0, abs=1e-12)
     frames = mouth.lip_contact_gap(head, np.stack([rest, x]))
     assert np.allclose(frames[0], [10 * MM, 2 * MM], atol=1e-12)
+
+
+@pytest.mark.parametrize("measure", ["lip_contact_gap", "mouth_open_area", "mouth_opening"])
+def test_the_measures_of_the_opening_refuse_a_closed_skin(measure):
     closed, _ = _synthetic_head(hole=False)
     with pytest.raises(MimeticError, match="no mouth opening"):
-        mouth.lip_contact_gap(closed, closed.skin.vertices)
+        getattr(mouth, measure)(closed, closed.skin.vertices)
 
 
 def test_synthetic_open_area_counts_what_the_lips_leave_uncovered():
@@ -211,9 +215,6 @@ def test_synthetic_opening_shape_is_its_largest_open_part():
     x[:, 2] = np.where(np.isin(np.arange(len(x)), mouth.mouth_of(head).lower_edge), 0.0, x[:, 2])
     x[mouth.mouth_of(head).upper_edge, 2] = 0.0
     assert mouth.mouth_opening(head, x) == (0.0, 0.0, 0.0)
-    closed, _ = _synthetic_head(hole=False)
-    with pytest.raises(MimeticError, match="no mouth opening"):
-        mouth.mouth_opening(closed, closed.skin.vertices)
 
 
 def test_synthetic_lower_lip_to_upper_teeth_is_signed():
